@@ -1,0 +1,80 @@
+"""`linetracer-bench sim`: control steps per second of the simulator, in one run.
+
+Rows: physics only (5 substeps of 1/250 s replaying recorded commands), physics + line sensors,
+physics + line sensors + camera + controller (the full control step), and the full step's rate as a
+fraction of physics only. Commands are recorded from a full-step run first and replayed, so every row
+simulates the same motion.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+from robot import LineFollower, Simulator, make_track
+
+
+def _rate(fn, steps: int, repeats: int) -> float:
+    """Best-of-`repeats` steps per second (the least disturbed run on a noisy machine)."""
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn(steps)
+        best = max(best, steps / (time.perf_counter() - t0))
+    return best
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="linetracer-bench sim", description=__doc__.splitlines()[0])
+    parser.add_argument("--track", default="base")
+    parser.add_argument("--steps", type=int, default=2000, help="control steps per timed run")
+    parser.add_argument("--repeats", type=int, default=5, help="timed runs per row (best is kept)")
+    args = parser.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sim = Simulator(make_track(args.track))
+    ctl = LineFollower(seed=0)
+
+    commands = []
+    obs = sim.observe()
+    for _ in range(args.steps):
+        cmd = ctl.act(obs.image, obs.line_sensors)
+        commands.append(cmd)
+        sim.step(cmd)
+        obs = sim.observe()
+
+    def physics(n: int) -> None:
+        sim.reset()
+        for k in range(n):
+            sim.step(commands[k])
+
+    def physics_sensors(n: int) -> None:
+        sim.reset()
+        for k in range(n):
+            sim.read_line_sensors()
+            sim.step(commands[k])
+
+    def full(n: int) -> None:
+        sim.reset()
+        ctl.reset(0)
+        for _ in range(n):
+            o = sim.observe()
+            sim.step(ctl.act(o.image, o.line_sensors))
+
+    rows = [
+        ("physics only", _rate(physics, args.steps, args.repeats)),
+        ("physics + line sensors", _rate(physics_sensors, args.steps, args.repeats)),
+        ("physics + sensors + camera + controller", _rate(full, args.steps, args.repeats)),
+    ]
+    sim.close()
+    base = rows[0][1]
+    print(f"track {args.track}, {args.steps} control steps x {args.repeats} runs (best), 5 substeps of 1/250 s\n")
+    print("| step | steps/s | vs physics only |")
+    print("|---|---:|---:|")
+    for name, rate in rows:
+        print(f"| {name} | {rate:,.0f} | {rate / base:.1%} |")
+    full_rate = rows[-1][1]
+    print(f"\nfull step: {full_rate:,.0f} steps/s (goal >= 2,500), {full_rate / base:.1%} of physics only (goal >= 85%)")
+    return 0

@@ -1,0 +1,14 @@
+"""The simulated line-tracer robot: car, tracks with line variants, sensors, controller (PyBullet, numpy)."""
+
+from robot.car import CarSpec
+from robot.controller import BRANCHES, ControllerConfig, LineFollower
+from robot.sensors import CameraSpec, LineSensorSpec
+from robot.sim import Observation, SimConfig, Simulator
+from robot.track import Junction, Line, Region, Track, TrackError, TrackLocation, load_track_json, rasterize
+from robot.tracks import TRACK_NAMES, make_track
+
+__all__ = [
+    "BRANCHES", "CameraSpec", "CarSpec", "ControllerConfig", "Junction", "Line", "LineFollower",
+    "LineSensorSpec", "Observation", "Region", "SimConfig", "Simulator", "TRACK_NAMES", "Track",
+    "TrackError", "TrackLocation", "load_track_json", "make_track", "rasterize",
+]

@@ -1,0 +1,356 @@
+"""Tracks: lines on the floor as polylines with a width, named regions and junctions.
+
+A track is pure geometry (numpy only). The simulator paints it into a floor texture, the camera and the
+line sensors read the same geometry through a boolean raster (`TrackRaster`), and the env uses
+`Track.nearest` for progress and cross-track error.
+
+Coordinates are world metres on the floor plane (x east, y north), yaw in radians from +x.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+DEFAULT_WIDTH_M = 0.025
+# Raster cell size: a tenth of the line width keeps the painted edge within 1 mm of the exact one.
+DEFAULT_RASTER_RES_M = 0.002
+# Margin of floor around the lines, so the camera never looks past the painted area near the track.
+ARENA_MARGIN_M = 0.6
+
+
+class TrackError(ValueError):
+    """A track definition that cannot be used (bad file, contradictory widths, too few points, NaN)."""
+
+
+@dataclass(frozen=True, eq=False)
+class Line:
+    """One polyline painted on the floor.
+
+    `points_m` is (K, 2); a closed line joins the last point back to the first. `dash_m`, when set, is
+    (on_length, off_length): only the "on" parts are painted (the geometry for progress stays whole).
+    """
+
+    name: str
+    points_m: np.ndarray
+    closed: bool = False
+    width_m: float = DEFAULT_WIDTH_M
+    dash_m: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        pts = np.asarray(self.points_m, dtype=np.float64)
+        if pts.ndim != 2 or pts.shape[1] != 2:
+            raise TrackError(f"line {self.name!r}: points must be (K, 2), got shape {pts.shape}")
+        if len(pts) < 2:
+            raise TrackError(f"line {self.name!r}: needs at least 2 points, got {len(pts)}")
+        if not np.all(np.isfinite(pts)):
+            raise TrackError(f"line {self.name!r}: points contain NaN or infinity")
+        if not (math.isfinite(self.width_m) and 0.002 <= self.width_m <= 0.5):
+            raise TrackError(f"line {self.name!r}: width_m must be in [0.002, 0.5] m, got {self.width_m}")
+        if self.dash_m is not None:
+            on, off = self.dash_m
+            if not (on > 0 and off >= 0):
+                raise TrackError(f"line {self.name!r}: dash_m must be (on > 0, off >= 0), got {self.dash_m}")
+        pts.setflags(write=False)
+        object.__setattr__(self, "points_m", pts)
+
+    @property
+    def vertices_m(self) -> np.ndarray:
+        """Polyline vertices with the first point repeated at the end for a closed line. (K', 2)"""
+        if self.closed and not np.allclose(self.points_m[0], self.points_m[-1]):
+            return np.vstack([self.points_m, self.points_m[:1]])
+        return self.points_m
+
+    @property
+    def length_m(self) -> float:
+        return float(np.linalg.norm(np.diff(self.vertices_m, axis=0), axis=1).sum())
+
+
+@dataclass(frozen=True)
+class Region:
+    """An axis-aligned named box on the floor (e.g. the area where the variants differ)."""
+
+    name: str
+    x_range_m: tuple[float, float]
+    y_range_m: tuple[float, float]
+
+    def contains(self, xy_m: np.ndarray) -> bool:
+        x, y = float(xy_m[0]), float(xy_m[1])
+        return self.x_range_m[0] <= x <= self.x_range_m[1] and self.y_range_m[0] <= y <= self.y_range_m[1]
+
+
+@dataclass(frozen=True)
+class Junction:
+    """A place where lines fork, merge or cross; the car is "at" it within `radius_m` of `center_m`."""
+
+    name: str
+    center_m: tuple[float, float]
+    radius_m: float = 0.2
+    kind: str = "fork"  # "fork" | "merge" | "cross"
+
+
+@dataclass(frozen=True)
+class TrackLocation:
+    """Ground truth about a point: see `Track.locate`."""
+
+    line: str
+    s_m: float
+    cross_track_m: float
+    junction: str
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """A named set of lines with a start pose for the car."""
+
+    name: str
+    lines: tuple[Line, ...]
+    start_pose: tuple[float, float, float]  # (x_m, y_m, yaw_rad)
+    regions: tuple[Region, ...] = ()
+    junctions: tuple[Junction, ...] = ()
+    # The line whose arc length measures a lap (progress is accumulated along the nearest line).
+    main_line: str = ""
+    _segments: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not self.lines:
+            raise TrackError(f"track {self.name!r}: has no lines")
+        names = [ln.name for ln in self.lines]
+        if len(set(names)) != len(names):
+            raise TrackError(f"track {self.name!r}: line names repeat: {names}")
+        if not self.main_line:
+            object.__setattr__(self, "main_line", names[0])
+        elif self.main_line not in names:
+            raise TrackError(f"track {self.name!r}: main_line {self.main_line!r} is not one of {names}")
+        if not all(math.isfinite(v) for v in self.start_pose):
+            raise TrackError(f"track {self.name!r}: start_pose contains NaN")
+        seg_a, seg_b, seg_line, seg_s0 = [], [], [], []
+        for index, line in enumerate(self.lines):
+            v = line.vertices_m
+            lengths = np.linalg.norm(np.diff(v, axis=0), axis=1)  # (K'-1,)
+            keep = lengths > 1e-12
+            s0 = np.concatenate([[0.0], np.cumsum(lengths)[:-1]])[keep]
+            seg_a.append(v[:-1][keep])
+            seg_b.append(v[1:][keep])
+            seg_line.append(np.full(int(keep.sum()), index))
+            seg_s0.append(s0)
+        main_index = names.index(self.main_line)
+        object.__setattr__(self, "_main_index", main_index)
+        first = sum(len(a) for a in seg_a[:main_index])
+        self._segments.update(
+            a=np.concatenate(seg_a), b=np.concatenate(seg_b),
+            line=np.concatenate(seg_line), s0=np.concatenate(seg_s0),
+            main=(first, first + len(seg_a[main_index])),
+        )
+
+    @property
+    def width_m(self) -> float:
+        return max(line.width_m for line in self.lines)
+
+    def line_names(self) -> tuple[str, ...]:
+        return tuple(line.name for line in self.lines)
+
+    def line(self, name: str) -> Line:
+        for ln in self.lines:
+            if ln.name == name:
+                return ln
+        raise KeyError(f"track {self.name!r} has no line {name!r} (lines: {self.line_names()})")
+
+    def bounds_m(self, margin_m: float = ARENA_MARGIN_M) -> tuple[float, float, float, float]:
+        """(x_min, y_min, x_max, y_max) of all lines plus a margin."""
+        pts = np.vstack([ln.points_m for ln in self.lines])
+        lo = pts.min(axis=0) - margin_m
+        hi = pts.max(axis=0) + margin_m
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    def nearest(self, xy_m: np.ndarray) -> tuple[int, float, float]:
+        """Nearest point on any line to `xy_m`: (line index, arc length s_m along it, signed distance).
+
+        The signed distance is positive when the point lies to the left of the line's direction.
+        """
+        seg = self._segments
+        a, b = seg["a"], seg["b"]  # (S, 2)
+        d = b - a  # (S, 2)
+        rel = np.asarray(xy_m, dtype=np.float64)[:2] - a  # (S, 2)
+        seg_len2 = np.einsum("ij,ij->i", d, d)
+        u = np.clip(np.einsum("ij,ij->i", rel, d) / seg_len2, 0.0, 1.0)  # (S,)
+        diff = rel - u[:, None] * d
+        dist2 = np.einsum("ij,ij->i", diff, diff)
+        i = int(np.argmin(dist2))
+        main = seg["main"]
+        if seg["line"][i] != self._main_index:
+            # Where a branch still overlaps the main line (closer than half a line width), the car
+            # counts as on the main line: it has not visibly left it yet.
+            j = main[0] + int(np.argmin(dist2[main[0] : main[1]]))
+            if math.sqrt(dist2[j]) <= math.sqrt(dist2[i]) + self.lines[self._main_index].width_m / 2:
+                i = j
+        cross = d[i, 0] * rel[i, 1] - d[i, 1] * rel[i, 0]
+        sign = 1.0 if cross >= 0 else -1.0
+        s = float(seg["s0"][i] + u[i] * math.sqrt(seg_len2[i]))
+        return int(seg["line"][i]), s, sign * math.sqrt(float(dist2[i]))
+
+    def locate(self, xy_m: np.ndarray) -> TrackLocation:
+        """Where a floor point is relative to the track: nearest line, arc length, signed cross-track
+        distance (positive = left of the line's direction) and the junction it is at ("" if none)."""
+        index, s, signed = self.nearest(xy_m)
+        return TrackLocation(self.lines[index].name, s, signed, self.junction_at(xy_m))
+
+    def junction_at(self, xy_m: np.ndarray) -> str:
+        """Name of the junction whose radius contains `xy_m`, or "" when none does."""
+        x, y = float(xy_m[0]), float(xy_m[1])
+        for j in self.junctions:
+            if (x - j.center_m[0]) ** 2 + (y - j.center_m[1]) ** 2 <= j.radius_m**2:
+                return j.name
+        return ""
+
+    # --- serialisation -------------------------------------------------------------------------
+    def to_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "start_pose": list(self.start_pose),
+            "main_line": self.main_line,
+            "lines": [
+                {
+                    "name": ln.name, "points": ln.points_m.tolist(), "closed": ln.closed,
+                    "width_m": ln.width_m, **({"dash_m": list(ln.dash_m)} if ln.dash_m else {}),
+                }
+                for ln in self.lines
+            ],
+            "regions": [
+                {"name": r.name, "x_range_m": list(r.x_range_m), "y_range_m": list(r.y_range_m)}
+                for r in self.regions
+            ],
+            "junctions": [
+                {"name": j.name, "center_m": list(j.center_m), "radius_m": j.radius_m, "kind": j.kind}
+                for j in self.junctions
+            ],
+        }
+
+    @staticmethod
+    def from_dict(data: dict, source: str = "track") -> Track:
+        """Build a track from the JSON layout of `to_dict`; any problem is a one-line `TrackError`."""
+        if not isinstance(data, dict):
+            raise TrackError(f"{source}: top level must be a JSON object, got {type(data).__name__}")
+        try:
+            raw_lines = data["lines"]
+            if not isinstance(raw_lines, list) or not raw_lines:
+                raise TrackError(f"{source}: 'lines' must be a non-empty list")
+            default_width = float(data.get("width_m", DEFAULT_WIDTH_M))
+            lines = []
+            for k, raw in enumerate(raw_lines):
+                if not isinstance(raw, dict) or "points" not in raw:
+                    raise TrackError(f"{source}: lines[{k}] must be an object with 'points'")
+                width = float(raw.get("width_m", default_width))
+                if "width_m" in data and "width_m" in raw and width != default_width:
+                    raise TrackError(
+                        f"{source}: lines[{k}] width_m {width} contradicts the track width_m {default_width}"
+                    )
+                pts = np.asarray(raw["points"], dtype=np.float64)
+                dash = raw.get("dash_m")
+                lines.append(Line(
+                    name=str(raw.get("name", f"line{k}")), points_m=pts, closed=bool(raw.get("closed", False)),
+                    width_m=width, dash_m=tuple(float(v) for v in dash) if dash else None,
+                ))
+            first = lines[0].vertices_m
+            heading = math.atan2(first[1, 1] - first[0, 1], first[1, 0] - first[0, 0])
+            start = data.get("start_pose", [first[0, 0], first[0, 1], heading])
+            regions = tuple(
+                Region(r["name"], tuple(r["x_range_m"]), tuple(r["y_range_m"])) for r in data.get("regions", [])
+            )
+            junctions = tuple(
+                Junction(j["name"], tuple(j["center_m"]), float(j.get("radius_m", 0.2)), j.get("kind", "fork"))
+                for j in data.get("junctions", [])
+            )
+            return Track(
+                name=str(data.get("name", source)), lines=tuple(lines),
+                start_pose=tuple(float(v) for v in start), regions=regions, junctions=junctions,
+                main_line=str(data.get("main_line", "")),
+            )
+        except TrackError as err:
+            raise TrackError(f"{source}: {err}" if not str(err).startswith(source) else str(err)) from None
+        except (KeyError, TypeError, ValueError) as err:
+            raise TrackError(f"{source}: malformed track ({type(err).__name__}: {err})") from None
+
+
+def load_track_json(path: str | Path) -> Track:
+    """Load a user track from a JSON file of polylines (see `Track.to_dict` for the layout)."""
+    path = Path(path)
+    if not path.is_file():
+        raise TrackError(f"{path}: track file not found")
+    try:
+        data = json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as err:
+        raise TrackError(f"{path}: not valid JSON ({err})") from None
+    return Track.from_dict(data, source=str(path))
+
+
+@dataclass(frozen=True, eq=False)
+class TrackRaster:
+    """The painted floor as a boolean grid: `cells[iy, ix]` is True where the floor is line.
+
+    Cell (iy, ix) covers x in [x0 + ix*res, x0 + (ix+1)*res), y likewise; a floor point is looked up by
+    flooring. The same grid is written into the floor texture, so what the camera computes and what
+    PyBullet renders come from one source.
+    """
+
+    cells: np.ndarray  # (NY, NX) bool
+    origin_m: tuple[float, float]
+    res_m: float
+
+    def lookup(self, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """Boolean "on the line" for arrays of floor points; points off the raster read as floor."""
+        ix = np.floor((x_m - self.origin_m[0]) / self.res_m).astype(np.intp)
+        iy = np.floor((y_m - self.origin_m[1]) / self.res_m).astype(np.intp)
+        ny, nx = self.cells.shape
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        out = np.zeros(np.shape(x_m), dtype=bool)
+        out[inside] = self.cells[iy[inside], ix[inside]]
+        return out
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        return self.cells.shape[1] * self.res_m, self.cells.shape[0] * self.res_m
+
+
+def _dash_mask(line: Line, s_m: np.ndarray) -> np.ndarray:
+    if line.dash_m is None:
+        return np.ones_like(s_m, dtype=bool)
+    on, off = line.dash_m
+    return np.mod(s_m, on + off) < on
+
+
+def rasterize(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float = ARENA_MARGIN_M) -> TrackRaster:
+    """Paint every line of `track` into a boolean grid: a cell is line when its centre lies within
+    width/2 of the polyline (and, for dashed lines, in an "on" part)."""
+    x_min, y_min, x_max, y_max = track.bounds_m(margin_m)
+    nx = int(math.ceil((x_max - x_min) / res_m))
+    ny = int(math.ceil((y_max - y_min) / res_m))
+    cells = np.zeros((ny, nx), dtype=bool)
+    for line in track.lines:
+        half = line.width_m / 2
+        v = line.vertices_m
+        s_start = 0.0
+        for a, b in zip(v[:-1], v[1:]):
+            d = b - a
+            seg_len = float(np.hypot(*d))
+            if seg_len < 1e-12:
+                continue
+            lo = np.minimum(a, b) - half
+            hi = np.maximum(a, b) + half
+            ix0 = max(int(math.floor((lo[0] - x_min) / res_m)), 0)
+            ix1 = min(int(math.ceil((hi[0] - x_min) / res_m)), nx)
+            iy0 = max(int(math.floor((lo[1] - y_min) / res_m)), 0)
+            iy1 = min(int(math.ceil((hi[1] - y_min) / res_m)), ny)
+            xs = x_min + (np.arange(ix0, ix1) + 0.5) * res_m  # cell centres
+            ys = y_min + (np.arange(iy0, iy1) + 0.5) * res_m
+            px, py = np.meshgrid(xs - a[0], ys - a[1])  # (h, w)
+            u = np.clip((px * d[0] + py * d[1]) / seg_len**2, 0.0, 1.0)
+            dist2 = (px - u * d[0]) ** 2 + (py - u * d[1]) ** 2
+            on = (dist2 <= half * half) & _dash_mask(line, s_start + u * seg_len)
+            cells[iy0:iy1, ix0:ix1] |= on
+            s_start += seg_len
+    return TrackRaster(cells=cells, origin_m=(x_min, y_min), res_m=res_m)
