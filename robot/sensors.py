@@ -23,8 +23,9 @@ class CameraSpec:
     """Pinhole camera: 8 rows x 12 columns by default, mounted ahead of the axle looking down.
 
     With the defaults the footprint on the floor is 12 cm wide x 8 cm long (1 cm per pixel), spanning
-    6-14 cm ahead of the axle: a 2.5 cm line covers 2-3 pixels, and at the 0.25 m/s cruising speed the
-    car moves half a pixel per 0.02 s step.
+    12-20 cm ahead of the axle (clear of the chassis, whose nose is at 11 cm): a 2.5 cm line covers
+    2-3 pixels, and at the 0.25 m/s cruising speed the car moves half a pixel per 0.02 s step. The
+    mount is 7 cm above the axle, i.e. 10 cm above the floor.
     """
 
     rows: int = 8
