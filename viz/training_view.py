@@ -1,0 +1,323 @@
+"""Training in Rerun: loss curves on `train_step`, and at intervals one validation sequence with the model's
+internals on `val_frame` (see `viz.paths` for why sequences are laid end to end on their own timeline).
+
+A logged sequence shows, per frame t: the frame, the prediction of it (made from frames < t), their
+overlay of hits, misses and false alarms, the commands, each layer's attention over its N generative
+units, every unit's representation R^d_l (a Tensor per layer: unit, channel, height, width), the image
+each unit alone would generate, and the step-to-step change of each layer's representation. Train
+losses are buffered (the viewer sees them up to `flush_every` steps late) and sent with `send_columns`;
+a sequence costs a handful of `send_columns` calls plus
+one Tensor row per layer and frame (Rerun 0.41 cannot batch Tensors).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from viz import images, paths
+from viz.layout import representation_tensor_views, unit_colors
+
+# ConvLSTM outputs o * tanh(c) lie in (-1, 1): a fixed range keeps a colour meaning the same value in
+# every frame and every logged sequence.
+REPRESENTATION_RANGE = (-1.0, 1.0)
+TENSOR_DIMS = ("unit", "channel", "height", "width")
+SPLITS = ("train", "validation")
+
+
+class TrainingLogger:
+    """Logs one training run to `stream` (None: logs nothing). Call `close` (or `flush`) at the end."""
+
+    def __init__(self, stream: rr.RecordingStream | None, num_layers: int, num_units: int,
+                 flush_every: int = 50) -> None:
+        if num_layers < 1 or num_units < 1:
+            raise ValueError(f"TrainingLogger needs num_layers, num_units >= 1, got {num_layers}, {num_units}")
+        if flush_every < 1:
+            raise ValueError(f"TrainingLogger.flush_every must be >= 1, got {flush_every}")
+        self.stream = stream
+        self.num_layers = num_layers
+        self.num_units = num_units
+        self.flush_every = flush_every
+        self._train_steps: list[int] = []
+        self._train_losses: list[float] = []
+        self._train_layers: list[list[float]] = []
+        self._next_val_frame = 0
+        self._image_shape: tuple[int, int] | None = None
+        if stream is not None:
+            self._log_static_series()
+
+    # --- losses ------------------------------------------------------------------------------------
+    def log_train_loss(self, train_step: int, loss: float, layer_errors: Sequence[float] | None = None) -> None:
+        """Buffered; sent every `flush_every` calls. `layer_errors`: one mean error per layer."""
+        if self.stream is None:
+            return
+        self._check_layers(layer_errors, "layer_errors")
+        self._train_steps.append(int(train_step))
+        self._train_losses.append(float(loss))
+        self._train_layers.append([float(v) for v in layer_errors] if layer_errors is not None else [])
+        if len(self._train_steps) >= self.flush_every:
+            self.flush()
+
+    def log_validation_loss(self, train_step: int, loss: float, layer_errors: Sequence[float] | None = None) -> None:
+        if self.stream is None:
+            return
+        self._check_layers(layer_errors, "layer_errors")
+        self._send_losses("validation", [int(train_step)], [float(loss)],
+                          [[float(v) for v in layer_errors]] if layer_errors is not None else [[]])
+
+    def flush(self) -> None:
+        if self.stream is None or not self._train_steps:
+            return
+        self._send_losses("train", self._train_steps, self._train_losses, self._train_layers)
+        self._train_steps, self._train_losses, self._train_layers = [], [], []
+
+    def close(self) -> None:
+        self.flush()
+
+    # --- one validation sequence -------------------------------------------------------------------
+    def log_validation_sequence(
+        self,
+        train_step: int,
+        frames: np.ndarray,
+        predictions: np.ndarray,
+        actions: np.ndarray,
+        attention: Sequence[np.ndarray],
+        unit_outputs: Sequence[np.ndarray],
+        unit_images: Sequence[np.ndarray],
+        representation_change: Sequence[np.ndarray] | None = None,
+    ) -> None:
+        """One sequence of T frames (one batch element, numpy).
+
+        frames (T, H, W) {0, 1} and predictions (T, H, W) in [0, 1] (a channel axis of 1 is accepted),
+        predictions[t] predicting frames[t]; actions (T, 2); per layer l (bottom first): attention
+        (T, N), unit_outputs (T, N, C_l, h_l, w_l), unit_images (T, N, C'_l, h_l, w_l) with C'_0 = 1, and
+        optionally representation_change (T,) (non-finite entries, e.g. at t = 0, are skipped).
+        """
+        if self.stream is None:
+            return
+        frames = images.squeeze_channel(frames, "frames", 3)
+        predictions = images.squeeze_channel(predictions, "predictions", 3)
+        t, h, w = frames.shape
+        self._check_sequence(t, (h, w), predictions, actions, attention, unit_outputs, unit_images,
+                             representation_change)
+        if self._image_shape is None:
+            self._log_static_images(h, w)
+        elif self._image_shape != (h, w):
+            raise ValueError(f"log_validation_sequence: frames are {h}x{w}, earlier sequences {self._image_shape}")
+
+        start = self._next_val_frame
+        val_frame = start + np.arange(t)
+        with_step = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=val_frame),
+                     rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=np.full(t, int(train_step)))]
+        only_frame = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=val_frame)]
+        self._log_frames(with_step, frames, predictions)
+        self._log_sequence_series(only_frame, val_frame, frames, predictions, actions, attention,
+                                  representation_change)
+        self._log_units(val_frame, int(train_step), unit_outputs, unit_images)
+        self._log_summary(int(train_step), attention, representation_change)
+        self._log_gap(start + t)
+        self._next_val_frame = start + t + 1
+
+    # --- helpers, one per stream -------------------------------------------------------------------
+    def _send_losses(self, split: str, steps: list[int], losses: list[float], layers: list[list[float]]) -> None:
+        index = [rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=steps)]
+        total = paths.LOSS_TRAIN if split == "train" else paths.LOSS_VALIDATION
+        self.stream.send_columns(total, indexes=index, columns=rr.Scalars.columns(scalars=losses), strict=True)
+        rows = [i for i, row in enumerate(layers) if row]
+        if not rows:
+            return
+        values = np.array([layers[i] for i in rows], dtype=np.float64)  # (n, L)
+        layer_index = [rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=[steps[i] for i in rows])]
+        for layer in range(self.num_layers):
+            self.stream.send_columns(paths.layer_error_path(split, layer), indexes=layer_index,
+                                     columns=rr.Scalars.columns(scalars=values[:, layer]), strict=True)
+
+    def _log_frames(self, indexes: list[rr.TimeColumn], frames: np.ndarray, predictions: np.ndarray) -> None:
+        images.send_images(self.stream, paths.VALIDATION_FRAME, indexes, images.to_gray_u8(frames))
+        images.send_images(self.stream, paths.VALIDATION_PREDICTED, indexes, images.to_gray_u8(predictions))
+        images.send_images(self.stream, paths.VALIDATION_DIFF, indexes, images.diff_overlay(frames, predictions))
+
+    def _log_sequence_series(self, indexes: list[rr.TimeColumn], val_frame: np.ndarray, frames: np.ndarray,
+                             predictions: np.ndarray, actions: np.ndarray, attention: Sequence[np.ndarray],
+                             representation_change: Sequence[np.ndarray] | None) -> None:
+        send = self.stream.send_columns
+        send(paths.VALIDATION_COMMAND, indexes=indexes,
+             columns=rr.Scalars.columns(scalars=np.asarray(actions, dtype=np.float64)), strict=True)
+        for layer, weights in enumerate(attention):
+            send(paths.attention_path(layer), indexes=indexes,
+                 columns=rr.Scalars.columns(scalars=np.asarray(weights, dtype=np.float64)), strict=True)
+        if len(frames) > 1:
+            # t = 0 is predicted from the empty initial state and is never scored, as in the loss.
+            f = frames.astype(np.float64)
+            model = np.abs(f[1:] - predictions[1:]).mean(axis=(1, 2))  # (T-1,)
+            copy_last = np.abs(f[1:] - f[:-1]).mean(axis=(1, 2))  # (T-1,)
+            scored = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=val_frame[1:])]
+            send(paths.VALIDATION_FRAME_ERROR, indexes=scored,
+                 columns=rr.Scalars.columns(scalars=np.stack([model, copy_last], axis=1)), strict=True)
+        for layer, change in enumerate(() if representation_change is None else representation_change):
+            change = np.asarray(change, dtype=np.float64)
+            keep = np.isfinite(change)
+            if keep.any():
+                send(paths.representation_change_path(layer),
+                     indexes=[rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=val_frame[keep])],
+                     columns=rr.Scalars.columns(scalars=change[keep]), strict=True)
+
+    def _log_units(self, val_frame: np.ndarray, train_step: int, unit_outputs: Sequence[np.ndarray],
+                   unit_images: Sequence[np.ndarray]) -> None:
+        for layer, outputs in enumerate(unit_outputs):
+            self._send_tensors(paths.representation_path(layer), val_frame, train_step, outputs, REPRESENTATION_RANGE)
+        with_step = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=val_frame),
+                     rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=np.full(len(val_frame), train_step))]
+        for layer, generated in enumerate(unit_images):
+            generated = np.asarray(generated)
+            if layer == 0:
+                for unit in range(self.num_units):
+                    images.send_images(self.stream, paths.generated_image_path(0, unit), with_step,
+                                       images.to_gray_u8(generated[:, unit, 0]))
+            else:
+                self._send_tensors(paths.generated_tensor_path(layer), val_frame, train_step, generated, None)
+
+    def _send_tensors(self, path: str, val_frame: np.ndarray, train_step: int, values: np.ndarray,
+                      value_range: tuple[float, float] | None) -> None:
+        values = np.asarray(values, dtype=np.float32)  # (T, N, C, h, w)
+        for k, frame in enumerate(val_frame):
+            indexes = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=[frame]),
+                       rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=[train_step])]
+            columns = rr.Tensor.columns(data=rr.encodings.TensorData(array=values[k], dim_names=TENSOR_DIMS),
+                                        value_range=None if value_range is None else [value_range])
+            self.stream.send_columns(path, indexes=indexes, columns=columns, strict=True)
+
+    def _log_summary(self, train_step: int, attention: Sequence[np.ndarray],
+                     representation_change: Sequence[np.ndarray] | None) -> None:
+        index = [rr.TimeColumn(paths.TIMELINE_TRAIN_STEP, sequence=[train_step])]
+        for layer, weights in enumerate(attention):
+            mean = np.asarray(weights, dtype=np.float64).mean(axis=0)[None]  # (1, N)
+            self.stream.send_columns(paths.summary_attention_path(layer), indexes=index,
+                                     columns=rr.Scalars.columns(scalars=mean), strict=True)
+        for layer, change in enumerate(() if representation_change is None else representation_change):
+            change = np.asarray(change, dtype=np.float64)
+            change = change[np.isfinite(change)]
+            if change.size:
+                self.stream.send_columns(paths.summary_change_path(layer), indexes=index,
+                                         columns=rr.Scalars.columns(scalars=[change.mean()]), strict=True)
+
+    def _log_gap(self, frame: int) -> None:
+        """A Clear on the empty frame after a sequence: plots break there instead of joining sequences."""
+        gap = [rr.TimeColumn(paths.TIMELINE_VAL_FRAME, sequence=[frame])]
+        series = [paths.VALIDATION_COMMAND, paths.VALIDATION_FRAME_ERROR]
+        series += [paths.attention_path(layer) for layer in range(self.num_layers)]
+        series += [paths.representation_change_path(layer) for layer in range(self.num_layers)]
+        for path in series:
+            self.stream.send_columns(path, indexes=gap, columns=rr.Clear.columns(is_recursive=[False]), strict=True)
+
+    def _log_static_series(self) -> None:
+        log = self.stream.log
+        names = [f"unit {d}" for d in range(self.num_units)]
+        colors = unit_colors(self.num_units)
+        log(paths.LOSS_TRAIN, rr.SeriesLines(names="train", colors=(90, 140, 230)), static=True, strict=True)
+        log(paths.LOSS_VALIDATION, rr.SeriesLines(names="validation", colors=(230, 159, 0), widths=2.0),
+            static=True, strict=True)
+        log(paths.VALIDATION_COMMAND, rr.SeriesLines(names=["left", "right"], colors=[(230, 90, 90), (90, 140, 230)]),
+            static=True, strict=True)
+        log(paths.VALIDATION_FRAME_ERROR, rr.SeriesLines(names=["model", "copy last frame"],
+                                                         colors=[(230, 159, 0), (150, 150, 150)]),
+            static=True, strict=True)
+        for layer in range(self.num_layers):
+            for split in SPLITS:
+                log(paths.layer_error_path(split, layer), rr.SeriesLines(names=f"L{layer} {split}"),
+                    static=True, strict=True)
+            for path in (paths.attention_path(layer), paths.summary_attention_path(layer)):
+                log(path, rr.SeriesLines(names=[f"L{layer} {n}" for n in names], colors=colors), static=True,
+                    strict=True)
+            for path in (paths.representation_change_path(layer), paths.summary_change_path(layer)):
+                log(path, rr.SeriesLines(names=f"L{layer}"), static=True, strict=True)
+
+    def _log_static_images(self, h: int, w: int) -> None:
+        self._image_shape = (h, w)
+        for path in (paths.VALIDATION_FRAME, paths.VALIDATION_PREDICTED):
+            images.log_image_format(self.stream, path, h, w, rgb=False)
+        images.log_image_format(self.stream, paths.VALIDATION_DIFF, h, w, rgb=True)
+        for unit in range(self.num_units):
+            images.log_image_format(self.stream, paths.generated_image_path(0, unit), h, w, rgb=False)
+
+    def _check_layers(self, values: Sequence | None, name: str) -> None:
+        if values is not None and len(values) != self.num_layers:
+            raise ValueError(f"{name} needs one entry per layer ({self.num_layers}), got {len(values)}")
+
+    def _check_sequence(self, t: int, frame_shape: tuple[int, int], predictions: np.ndarray, actions: np.ndarray,
+                        attention: Sequence[np.ndarray], unit_outputs: Sequence[np.ndarray],
+                        unit_images: Sequence[np.ndarray], representation_change: Sequence[np.ndarray] | None) -> None:
+        if predictions.shape != (t, *frame_shape) or np.shape(actions) != (t, 2):
+            raise ValueError(f"log_validation_sequence: predictions {predictions.shape} and actions "
+                             f"{np.shape(actions)} must be (T, H, W) and (T, 2) for frames {(t, *frame_shape)}")
+        for name, per_layer in (("attention", attention), ("unit_outputs", unit_outputs),
+                                ("unit_images", unit_images), ("representation_change", representation_change)):
+            if per_layer is None:
+                continue
+            self._check_layers(per_layer, name)
+            for layer, value in enumerate(per_layer):
+                shape = np.shape(value)
+                if shape[:1] != (t,) or (name != "representation_change" and shape[1:2] != (self.num_units,)):
+                    raise ValueError(f"log_validation_sequence: {name}[{layer}] must be (T={t}, N={self.num_units}, "
+                                     f"...), got {shape}")
+        if np.shape(unit_images[0])[2:] != (1, *frame_shape):
+            raise ValueError(f"log_validation_sequence: unit_images[0] must be (T, N, 1, {frame_shape[0]}, "
+                             f"{frame_shape[1]}), an image per unit, got {np.shape(unit_images[0])}")
+
+
+def training_blueprint(num_layers: int, num_units: int) -> rrb.Blueprint:
+    """Tabs: losses; the validation sequence; one per layer with its units. Playback on `train_step`."""
+    losses = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin=paths.LOSS, name="Loss"),
+            rrb.TimeSeriesView(origin=paths.LAYER_ERROR, name="Mean error units per layer"),
+        ),
+        rrb.Horizontal(
+            *[rrb.TimeSeriesView(origin=paths.summary_attention_path(layer), name=f"L{layer} mean attention")
+              for layer in range(num_layers)],
+            rrb.TimeSeriesView(origin=paths.SUMMARY_CHANGE, name="Mean representation change"),
+        ),
+        name="Losses",
+    )
+    sequence = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.Spatial2DView(origin=paths.VALIDATION_FRAME, name="Frame"),
+            rrb.Spatial2DView(origin=paths.VALIDATION_PREDICTED, name="Prediction"),
+            rrb.Spatial2DView(origin=paths.VALIDATION_DIFF, name="Diff: white hit, orange miss, blue false alarm"),
+        ),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin=paths.VALIDATION_COMMAND, name="Wheel command (rad/s)"),
+            rrb.TimeSeriesView(origin=paths.VALIDATION_FRAME_ERROR, name="Pixel error"),
+            rrb.TimeSeriesView(origin=paths.REPRESENTATION_CHANGE, name="Representation change"),
+        ),
+        rrb.Horizontal(*[rrb.TimeSeriesView(origin=paths.attention_path(layer), name=f"L{layer} attention")
+                         for layer in range(num_layers)]),
+        row_shares=[2, 1, 1],
+        name="Validation sequence (timeline val_frame)",
+    )
+    layers = [_layer_tab(layer, num_units) for layer in range(num_layers)]
+    return rrb.Blueprint(
+        rrb.Tabs(losses, sequence, *layers),
+        rrb.TimePanel(timeline=paths.TIMELINE_TRAIN_STEP),
+    )
+
+
+def _layer_tab(layer: int, num_units: int) -> rrb.Vertical:
+    if layer == 0:
+        generated = [rrb.Spatial2DView(origin=paths.generated_image_path(0, unit), name=f"L0 unit {unit} generates")
+                     for unit in range(num_units)]
+    else:
+        generated = representation_tensor_views(paths.generated_tensor_path(layer), layer, num_units, "generates",
+                                                colormap="Viridis")
+    return rrb.Vertical(
+        rrb.Horizontal(*representation_tensor_views(paths.representation_path(layer), layer, num_units, "R")),
+        rrb.Horizontal(*generated),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(origin=paths.attention_path(layer), name=f"L{layer} attention"),
+            rrb.TimeSeriesView(origin=paths.representation_change_path(layer), name=f"L{layer} representation change"),
+        ),
+        name=f"Layer {layer}",
+    )
