@@ -1,0 +1,46 @@
+"""`linetracer-collect`: record trajectory datasets (see `collect.config.CollectConfig` for the flags).
+
+    linetracer-collect --out data/lt.zarr --variants base,variant1,variant2,variant3,junction \\
+        --episodes 8 --steps 1000 --seed 0 --workers 2
+
+Errors (bad flags, a dataset of another config at --out, a corrupt store) are one line on stderr
+and a non-zero exit status; nothing already written is touched.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from collections.abc import Sequence
+
+from collect.config import CollectConfig
+from collect.parsing import parse
+
+PROG = "linetracer-collect"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    cfg = parse(CollectConfig, argv, PROG)
+    logging.basicConfig(level=logging.INFO, format=f"{PROG}: %(message)s")
+    from collect.errors import DatasetError
+    from collect.runner import run
+    from collect.summary import format_summary
+
+    try:
+        summary = run(cfg)
+    except (DatasetError, OSError) as err:  # a bad path, a corrupt store, a full disk: not our bug
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted; committed episodes are kept, run the same command to resume", file=sys.stderr)
+        return 130
+    now = summary["recorded_now"]
+    rate = now["frames"] / now["seconds"] if now["seconds"] > 0 else 0.0
+    print(format_summary(summary))
+    print(f"recorded now: {now['episodes']} episodes, {now['frames']} frames in {now['seconds']:.1f} s "
+          f"({rate:.0f} frames/s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,144 @@
+"""`CollectConfig`: what `linetracer-collect` records (its fields are the command's flags)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Literal
+
+from robot import TRACK_NAMES, ControllerConfig, SimConfig
+
+DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
+MAX_WORKERS = 64
+
+# Fields that say where and how to record, not what: they never make two datasets differ.
+_RUNTIME_FIELDS = ("out", "workers", "append", "overwrite", "progress")
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Record line-tracer trajectory datasets (zarr v3) by driving the car with its line-following
+    controller: `--episodes` episodes of `--steps` control steps (0.02 s each) for every variant.
+
+    Re-running the same command resumes an interrupted collection and does nothing once complete.
+    """
+
+    out: str
+    """Dataset directory (a zarr v3 store); created if missing, resumed if it holds this config."""
+    variants: str = DEFAULT_VARIANTS
+    """Comma-separated track variants, from: base, variant1, variant2, variant3, junction, random."""
+    episodes: int = 4
+    """Episodes per listed variant."""
+    steps: int = 1000
+    """Control steps per episode (0.02 s each); an episode ends early only when the env terminates it."""
+    seed: int = 0
+    """Global seed; episode k of a variant always gets the same seed (see README), whatever --workers."""
+    workers: int = 1
+    """Worker processes recording episodes, one physics client each, while this process writes; 0
+    records in this process (no parallelism, for debugging)."""
+    start: Literal["default", "random"] = "default"
+    """Where the car starts: the track's start pose, or a random pose on the line."""
+    track_seed: int | None = None
+    """Procedural track seed for the `random` variant; by default each random episode draws its own."""
+    explore: bool = True
+    """Exploration noise of the controller (speed/gain draws, OU perturbation); off gives plain following."""
+    lost_line_timeout_s: float = 1.0
+    """An episode ends once the line has been out of sight this long."""
+    append: bool = False
+    """Add episodes of a different config (or more episodes of the same one) to an existing dataset."""
+    overwrite: bool = False
+    """Replace an existing dataset at --out."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        if not str(self.out).strip():
+            raise ValueError(f"CollectConfig.out must be a path, got {self.out!r}")
+        names = self.variants if isinstance(self.variants, (tuple, list)) else str(self.variants).split(",")
+        names = tuple(n.strip() for n in names if n.strip())
+        if not names:
+            raise ValueError(f"CollectConfig.variants must list at least one variant, got {self.variants!r}")
+        unknown = [n for n in names if n not in TRACK_NAMES]
+        if unknown:
+            raise ValueError(
+                f"CollectConfig.variants: unknown variant {unknown[0]!r} (known: {', '.join(TRACK_NAMES)})"
+            )
+        if len(set(names)) != len(names):
+            raise ValueError(f"CollectConfig.variants lists a variant twice: {','.join(names)}")
+        object.__setattr__(self, "variants", ",".join(names))
+        for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("workers", 0)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"CollectConfig.{name} must be an integer >= {low}, got {value!r}")
+        if self.workers > MAX_WORKERS:
+            raise ValueError(f"CollectConfig.workers must be <= {MAX_WORKERS}, got {self.workers}")
+        if self.start not in ("default", "random"):
+            raise ValueError(f"CollectConfig.start must be 'default' or 'random', got {self.start!r}")
+        if self.track_seed is not None and (not isinstance(self.track_seed, int) or self.track_seed < 0):
+            raise ValueError(f"CollectConfig.track_seed must be an integer >= 0, got {self.track_seed!r}")
+        if not (math.isfinite(self.lost_line_timeout_s) and self.lost_line_timeout_s > 0):
+            raise ValueError(f"CollectConfig.lost_line_timeout_s must be positive, got {self.lost_line_timeout_s}")
+        if self.append and self.overwrite:
+            raise ValueError("CollectConfig.append and CollectConfig.overwrite exclude each other, got both")
+
+    @property
+    def variant_names(self) -> tuple[str, ...]:
+        return tuple(self.variants.split(","))
+
+    def controller_config(self) -> ControllerConfig:
+        return controller_config(self.explore)
+
+    def sim_config(self) -> SimConfig:
+        return SimConfig()
+
+    def dataset_config(self) -> dict:
+        """What makes a dataset this one (JSON-ready): the flags that change the data, and the controller
+        and simulator settings they imply. Stored with every collection run."""
+        fields = {k: v for k, v in asdict(self).items() if k not in _RUNTIME_FIELDS}
+        fields["variants"] = list(self.variant_names)
+        return _jsonable({
+            **fields,
+            "controller": asdict(self.controller_config()),
+            "sim": asdict(self.sim_config()),
+        })
+
+    @property
+    def total_episodes(self) -> int:
+        return self.episodes * len(self.variant_names)
+
+
+def controller_config(explore: bool) -> ControllerConfig:
+    """The controller that drives the car: `ControllerConfig` defaults, with or without its noise."""
+    cfg = ControllerConfig()
+    return cfg if explore else cfg.without_noise()
+
+
+def _jsonable(value):
+    """Tuples to lists, recursively, so a config compares equal to its JSON round trip."""
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+def config_differences(stored: dict, requested: dict, prefix: str = "") -> list[str]:
+    """Human-readable differences between two `dataset_config()` dicts, e.g.
+    "steps: 1000 in the dataset, 500 requested"; nested fields as "controller.gain"."""
+
+    def order(key: str) -> tuple[bool, str]:
+        # Plain fields first: "explore: True ... False" says more than the controller fields it implies.
+        return isinstance(stored.get(key), dict) or isinstance(requested.get(key), dict), key
+
+    out = []
+    for key in sorted(set(stored) | set(requested), key=order):
+        name = f"{prefix}{key}"
+        if key not in stored:
+            out.append(f"{name}: absent in the dataset, {requested[key]!r} requested")
+        elif key not in requested:
+            out.append(f"{name}: {stored[key]!r} in the dataset, absent from this version")
+        elif isinstance(stored[key], dict) and isinstance(requested[key], dict):
+            out.extend(config_differences(stored[key], requested[key], f"{name}."))
+        elif stored[key] != requested[key]:
+            out.append(f"{name}: {stored[key]!r} in the dataset, {requested[key]!r} requested")
+    return out

@@ -1,0 +1,101 @@
+"""Dataset keys, array layout and vocabularies of a trajectory store, defined once.
+
+Time-first arrays under `data/` hold every step of every episode, concatenated; `meta/` holds one
+entry per episode. Step k of an episode pairs the frame i_k with the wheel command u_k executed
+*after* i_k was captured (during (k, k+1]): a predictor learns i_{k+1} from (i_0..i_k, u_0..u_k).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+FORMAT = "linetracer.trajectories"
+
+DATA_GROUP = "data"
+META_GROUP = "meta"
+
+# --- per step: data/<key>, shape (N, ...) -------------------------------------------------------
+IMAGE = "observation.image"
+LINE_SENSORS = "observation.line_sensors"
+WHEEL_VELOCITY = "observation.wheel_velocity"
+POSE = "observation.pose"
+ACTION = "action"
+TIMESTAMP = "timestamp"
+EPISODE_INDEX = "episode_index"
+FRAME_INDEX = "frame_index"
+LABEL_LINE = "label.line"
+LABEL_JUNCTION = "label.junction"
+LABEL_AT_FORK = "label.at_fork"
+LABEL_BRANCH_CHOICE = "label.branch_choice"
+LABEL_CROSS_TRACK = "label.cross_track_m"
+LABEL_LINE_LOST = "label.line_lost"
+
+# --- per episode: meta/<key>, shape (E,) ---------------------------------------------------------
+EPISODE_ENDS = "episode_ends"
+VARIANT = "variant"
+SEED = "seed"
+TRACK = "track"
+TRACK_SEED = "track_seed"
+LAP_COMPLETED = "lap_completed"
+LAPS = "laps"
+LINE_LOSSES = "line_losses"
+RUN = "run"
+
+# Camera frame size of the default `robot.CameraSpec`; the store records whatever the camera gave.
+IMAGE_SHAPE = (8, 12)
+
+# key -> (shape after the time axis, dtype)
+DATA_SPECS: dict[str, tuple[tuple[int, ...], np.dtype]] = {
+    IMAGE: (IMAGE_SHAPE, np.dtype(np.uint8)),
+    LINE_SENSORS: ((3,), np.dtype(np.uint8)),
+    WHEEL_VELOCITY: ((2,), np.dtype(np.float32)),
+    POSE: ((3,), np.dtype(np.float64)),
+    ACTION: ((2,), np.dtype(np.float32)),
+    TIMESTAMP: ((), np.dtype(np.float64)),
+    EPISODE_INDEX: ((), np.dtype(np.int64)),
+    FRAME_INDEX: ((), np.dtype(np.int64)),
+    LABEL_LINE: ((), np.dtype(np.int16)),
+    LABEL_JUNCTION: ((), np.dtype(np.int16)),
+    LABEL_AT_FORK: ((), np.dtype(np.bool_)),
+    LABEL_BRANCH_CHOICE: ((), np.dtype(np.int8)),
+    LABEL_CROSS_TRACK: ((), np.dtype(np.float32)),
+    LABEL_LINE_LOST: ((), np.dtype(np.bool_)),
+}
+
+# meta/episode_ends is written last: it is not part of this table of per-episode attributes.
+META_SPECS: dict[str, np.dtype] = {
+    VARIANT: np.dtype(np.int16),
+    SEED: np.dtype(np.int64),
+    TRACK: np.dtype(np.int16),
+    TRACK_SEED: np.dtype(np.int64),
+    LAP_COMPLETED: np.dtype(np.bool_),
+    LAPS: np.dtype(np.int32),
+    LINE_LOSSES: np.dtype(np.int32),
+    RUN: np.dtype(np.int16),
+}
+
+# Vocabularies in root attrs["vocab"]: an index array stores positions in these lists. They only
+# ever grow, so an index written once keeps its meaning.
+VOCAB_VARIANT = "variant"  # meta/variant
+VOCAB_TRACK = "track"  # meta/track
+VOCAB_LINE = "line"  # data/label.line
+VOCAB_JUNCTION = "junction"  # data/label.junction (-1: not at a junction)
+VOCAB_BRANCH = "branch"  # data/label.branch_choice
+NO_JUNCTION = -1
+
+# Chunking along time: small enough that appending an episode rewrites little, large enough that a
+# million-frame store stays a few hundred files per array.
+CHUNK_FRAMES = 2048
+CHUNK_EPISODES = 1024
+# While writing, arrays grow by these blocks (rewriting their metadata only then) and are trimmed to
+# the commit when the writer closes; the commit record, not an array's shape, says what is valid.
+GROW_FRAMES = 8 * CHUNK_FRAMES
+GROW_EPISODES = CHUNK_EPISODES
+
+ALIGNMENT = (
+    "Step k holds the frame observation.image[k] (i_k), the sensors and pose measured with it, and the "
+    "wheel velocity command action[k] (u_k, rad/s, left/right, after clipping) executed after i_k was "
+    "captured, during (k, k+1]. The predictor learns i_{k+1} from (i_0..i_k, u_0..u_k); the last "
+    "action of an episode has no recorded successor frame."
+)

@@ -1,0 +1,104 @@
+"""Recording one episode: drive `envs.LineTracerEnv` with its `ControllerPolicy` for a task's steps.
+
+This is what runs in the worker processes, so it imports the env and numpy, never zarr. Each process
+keeps one env per (variant, settings): an env builds its track's raster and index once, and switching
+an env between tracks would rebuild them every episode.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from collect import keys
+from collect.config import controller_config
+from collect.episode import EpisodeRecord
+from collect.plan import NO_TRACK_SEED, EpisodeTask
+from envs import ControllerPolicy, LineTracerEnv
+from robot import BRANCHES
+
+_BRANCH_INDEX = {name: i for i, name in enumerate(BRANCHES)}
+_ENVS: dict[tuple, tuple[LineTracerEnv, ControllerPolicy]] = {}
+
+
+def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
+    key = (task.variant, task.start, task.explore, task.lost_line_timeout_s)
+    if key not in _ENVS:
+        env = LineTracerEnv(
+            track=task.variant, start=task.start, lost_line_timeout_s=task.lost_line_timeout_s,
+            controller_config=controller_config(task.explore),
+        )
+        _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed)
+    return _ENVS[key]
+
+
+def close_envs() -> None:
+    """Release this process's physics clients."""
+    for env, _ in _ENVS.values():
+        env.close()
+    _ENVS.clear()
+
+
+def record_episode(task: EpisodeTask) -> EpisodeRecord:
+    """Drive one episode: exactly `task.steps` steps unless the env terminates it first.
+
+    Step k stores what was observed at frame k (the reset's or the previous step's observation and
+    info) and the command applied during (k, k+1] (the next step's `info["command"]`).
+    """
+    env, policy = _env_for(task)
+    options = {"track_seed": task.track_seed} if task.track_seed != NO_TRACK_SEED else None
+    obs, info = env.reset(seed=task.seed, options=options)
+    policy.reset(task.controller_seed)
+    follower = policy.follower
+    line_index = {name: i for i, name in enumerate(env.track.line_names())}
+    junction_names = tuple(j.name for j in env.track.junctions)
+    junction_index = {name: i for i, name in enumerate(junction_names)}
+
+    n = task.steps
+    image = np.empty((n, *keys.IMAGE_SHAPE), dtype=np.uint8)
+    sensors = np.empty((n, 3), dtype=np.uint8)
+    wheel = np.empty((n, 2), dtype=np.float32)
+    pose = np.empty((n, 3), dtype=np.float64)
+    action = np.empty((n, 2), dtype=np.float32)
+    stamp = np.empty(n, dtype=np.float64)
+    line = np.empty(n, dtype=np.int16)
+    junction = np.empty(n, dtype=np.int16)
+    at_fork = np.empty(n, dtype=np.bool_)
+    branch = np.empty(n, dtype=np.int8)
+    cross = np.empty(n, dtype=np.float32)
+    lost = np.empty(n, dtype=np.bool_)
+
+    steps = 0
+    for k in range(n):
+        image[k] = obs["image"]  # copied at once: the env may reuse its buffers
+        sensors[k] = obs["line_sensors"]
+        wheel[k] = obs["wheel_velocity"]
+        pose[k] = info["pose"]
+        stamp[k] = info["sim_time_s"]
+        line[k] = line_index[info["line"]]
+        junction[k] = junction_index.get(info["junction"], keys.NO_JUNCTION)
+        cross[k] = info["cross_track_m"]
+        lost[k] = info["line_lost_s"] > 0
+        act = policy(obs)
+        state = follower.state  # after act(): the fork flag and branch choice behind this command
+        at_fork[k] = state.at_fork
+        branch[k] = _BRANCH_INDEX[state.branch]
+        obs, _, terminated, _, info = env.step(act)
+        action[k] = info["command"]
+        steps = k + 1
+        if terminated:
+            break
+
+    columns = {
+        keys.IMAGE: image, keys.LINE_SENSORS: sensors, keys.WHEEL_VELOCITY: wheel, keys.POSE: pose,
+        keys.ACTION: action, keys.TIMESTAMP: stamp, keys.LABEL_LINE: line, keys.LABEL_JUNCTION: junction,
+        keys.LABEL_AT_FORK: at_fork, keys.LABEL_BRANCH_CHOICE: branch, keys.LABEL_CROSS_TRACK: cross,
+        keys.LABEL_LINE_LOST: lost,
+    }
+    data = {key: values[:steps] for key, values in columns.items()}  # (T, ...)
+    lost_starts = int(np.count_nonzero(np.diff(data[keys.LABEL_LINE_LOST].astype(np.int8), prepend=0) == 1))
+    return EpisodeRecord(
+        variant=task.variant, track=env.track.name, seed=task.seed, track_seed=task.track_seed, data=data,
+        line_names=env.track.line_names(), junction_names=junction_names, laps=int(info["laps"]),
+        lap_completed=int(info["laps"]) >= 1, line_losses=lost_starts, episode_index=task.episode_index,
+        run=task.run,
+    )

@@ -1,0 +1,156 @@
+"""`run(cfg)`: record the episodes a `CollectConfig` asks for into its store, resuming what is there.
+
+Episodes are recorded in `workers` spawned processes (PyBullet and fork do not mix), each keeping its
+own physics clients, while this process, the only writer, commits what they send back: in plan order,
+holding back episodes that finish before an earlier one, and committing together the ones that are
+ready together (zarr's cost per write, not per byte, dominates). So even one worker helps: recording
+and writing overlap. `workers=0` records in this process. Either way the arrays are the same: an
+episode depends only on its task.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import multiprocessing
+import time
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from pathlib import Path
+
+from tqdm import tqdm
+
+from collect import keys
+from collect.config import CollectConfig
+from collect.dataset import open_dataset
+from collect.episode import EpisodeRecord
+from collect.plan import EpisodeTask, new_run, plan_episodes, planned, reconcile
+from collect.store import StoreWriter, remove_dataset
+from collect.summary import summarize
+
+log = logging.getLogger(__name__)
+
+Recorder = Callable[[EpisodeTask], EpisodeRecord]
+
+
+def initial_vocab() -> dict[str, list[str]]:
+    from robot import BRANCHES, TRACK_NAMES
+
+    return {
+        keys.VOCAB_VARIANT: list(TRACK_NAMES),
+        keys.VOCAB_TRACK: list(TRACK_NAMES),
+        keys.VOCAB_LINE: ["main"],
+        keys.VOCAB_JUNCTION: [],
+        keys.VOCAB_BRANCH: list(BRANCHES),
+    }
+
+
+def open_or_create(cfg: CollectConfig) -> StoreWriter:
+    """The writer for cfg.out: a new store, or the existing one reconciled with cfg (see `reconcile`)."""
+    path = Path(cfg.out)
+    if cfg.overwrite:
+        remove_dataset(path)
+    if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+        attrs = {
+            "keys": {keys.DATA_GROUP: list(keys.DATA_SPECS), keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS]},
+            "vocab": initial_vocab(),
+            "runs": [new_run(cfg)],
+        }
+        return StoreWriter.create(path, attrs)
+    writer = StoreWriter.open(path)
+    try:
+        runs = writer.attrs["runs"]
+        updated = reconcile(path, runs, writer.num_episodes, cfg)
+        if updated != runs:
+            writer.update_attrs({"runs": updated})
+    except BaseException:
+        writer.close()
+        raise
+    return writer
+
+
+def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder) -> Iterator[list[EpisodeRecord]]:
+    """Records of `tasks` in plan order, in batches: each batch is the next record plus those after
+    it that are already done, so the writer commits them at once. `workers` 0 records in this process."""
+    if not tasks:
+        return
+    if workers == 0:
+        for task in tasks:
+            yield [recorder(task)]
+        return
+    ctx = multiprocessing.get_context("spawn")
+    in_flight = max(2 * workers, 4)  # enough to keep every worker busy behind a slow episode
+    # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of hanging.
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
+        pending: deque[Future] = deque()
+        queue = iter(tasks)
+        try:
+            while True:
+                for task in itertools.islice(queue, in_flight - len(pending)):
+                    pending.append(pool.submit(recorder, task))
+                if not pending:
+                    return
+                batch = [pending.popleft().result()]
+                while pending and pending[0].done():
+                    batch.append(pending.popleft().result())
+                yield batch
+        finally:
+            for future in pending:
+                future.cancel()
+
+
+def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
+    """Record what `cfg` asks for into `cfg.out`; returns the dataset summary (see `summarize`) with
+    what this call recorded under "recorded_now". `recorder` replaces the env (tests pass fakes)."""
+    own_recorder = recorder is None
+    if own_recorder:
+        from collect.record import record_episode as recorder
+    try:
+        recorded = _record(cfg, recorder)
+    finally:
+        if own_recorder and cfg.workers == 0:
+            from collect.record import close_envs
+
+            close_envs()
+    summary = summarize(open_dataset(cfg.out))
+    summary["recorded_now"] = recorded
+    return summary
+
+
+def _record(cfg: CollectConfig, recorder: Recorder) -> dict:
+    frames, commits, t0, first = 0, 0, time.perf_counter(), None
+    with open_or_create(cfg) as writer:
+        runs = writer.attrs["runs"]
+        todo = plan_episodes(runs)[writer.num_episodes:]
+        if not todo:
+            log.info("%s: complete (%d episodes); nothing to do", writer.path, writer.num_episodes)
+        elif writer.num_episodes:
+            log.info("%s: %d of %d episodes already committed; recording the other %d",
+                     writer.path, writer.num_episodes, planned(runs), len(todo))
+        bar = tqdm(total=planned(runs), initial=writer.num_episodes, unit="episode", desc="collect",
+                   disable=not cfg.progress or not todo, dynamic_ncols=True)
+        with bar:
+            for batch in _checked(record_batches(todo, cfg.workers, recorder), todo):
+                writer.append(batch)
+                frames += sum(len(r) for r in batch)
+                commits += 1
+                if first is None:  # what setup (spawning, building tracks) cost, for the benchmark
+                    first = (time.perf_counter() - t0, frames)
+                bar.set_postfix(frames_per_s=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}", refresh=False)
+                bar.update(len(batch))
+    return {
+        "episodes": len(todo), "frames": frames, "commits": commits, "seconds": round(time.perf_counter() - t0, 3),
+        "first_commit": {"seconds": round(first[0], 3), "frames": first[1]} if first else None,
+    }
+
+
+def _checked(batches: Iterable[list[EpisodeRecord]], tasks: list[EpisodeTask]) -> Iterator[list[EpisodeRecord]]:
+    """Pass batches through, checking that each record belongs to the task at its position."""
+    expected = iter(tasks)
+    for batch in batches:
+        for record in batch:
+            task = next(expected)
+            if record.episode_index != task.episode_index or record.run != task.run:
+                raise RuntimeError(f"recorder returned episode {record.episode_index} for task {task.episode_index}")
+        yield batch

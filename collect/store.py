@@ -1,0 +1,372 @@
+"""The zarr v3 trajectory store on disk: layout checks, creation, and the crash-safe episode writer.
+
+Commit protocol (one or a few episodes at a time; the collecting parent is the only writer):
+  1. grow every `data/*` array and every per-episode `meta/*` array and write the episodes into them;
+  2. grow `meta/episode_ends` and write the episodes' cumulative end indices;
+  3. rewrite the root `zarr.json` with `attrs["commit"] = {"num_episodes", "num_frames"}`.
+Each file zarr writes is atomic (a temporary file renamed over the old one), but a step touches many
+files, so a SIGKILL can leave arrays longer than the commit, or `meta/episode_ends` grown but still
+holding its fill value. Step 3 is a single-file replace: the commit record is the one thing readers
+trust, and `meta/episode_ends` up to it. A writer opening a store first cuts every array back to the
+commit. A new store is built in a hidden sibling directory and renamed into place, so a kill during
+creation leaves nothing at the path. (Atomic renames protect against killed processes; zarr does not
+fsync, so a power loss may still lose recently written files.)
+"""
+
+from __future__ import annotations
+
+import asyncio
+import fcntl
+import json
+import logging
+import os
+import shutil
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import zarr
+from zarr.core.sync import sync as zarr_sync
+
+from collect import keys
+from collect.episode import RECORDED_KEYS, EpisodeRecord
+from collect.errors import DatasetError
+
+log = logging.getLogger(__name__)
+
+
+# --- reading and checking -----------------------------------------------------------------------
+def open_group(path: str | Path, mode: str = "r") -> tuple[zarr.Group, dict]:
+    """Open the store's root group and check that it is a trajectory dataset this code reads;
+    returns (group, root attrs)."""
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"{path}: no dataset here (the path does not exist)")
+    if not path.is_dir():
+        raise DatasetError(f"{path}: not a dataset (not a directory)")
+    if not (path / "zarr.json").is_file():
+        raise DatasetError(f"{path}: not a zarr store (no zarr.json)")
+    try:
+        group = zarr.open_group(str(path), mode=mode, zarr_format=3)
+        attrs = group.attrs.asdict()
+    except Exception as err:  # zarr raises many kinds on bad metadata; all mean the same here
+        raise DatasetError(f"{path}: corrupt store, unreadable root metadata ({_one_line(err)})") from None
+    if attrs.get("format") != keys.FORMAT:
+        raise DatasetError(f"{path}: not a linetracer trajectory dataset (attrs format is {attrs.get('format')!r})")
+    if attrs.get("schema_version") != keys.SCHEMA_VERSION:
+        raise DatasetError(
+            f"{path}: dataset schema version {attrs.get('schema_version')!r} is not the supported "
+            f"{keys.SCHEMA_VERSION}"
+        )
+    commit = attrs.get("commit")
+    if not (isinstance(commit, dict) and _is_count(commit.get("num_episodes")) and _is_count(commit.get("num_frames"))):
+        raise DatasetError(f"{path}: corrupt store, bad commit record {commit!r}")
+    for name in ("runs", "vocab"):
+        if name not in attrs:
+            raise DatasetError(f"{path}: corrupt store, root attrs lack {name!r}")
+    return group, attrs
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}"[:300]
+
+
+def array_names() -> list[str]:
+    """Every array of the layout, as `group/key` paths."""
+    return (
+        [f"{keys.DATA_GROUP}/{k}" for k in keys.DATA_SPECS]
+        + [f"{keys.META_GROUP}/{k}" for k in keys.META_SPECS]
+        + [f"{keys.META_GROUP}/{keys.EPISODE_ENDS}"]
+    )
+
+
+def _spec(name: str) -> tuple[tuple[int, ...], np.dtype]:
+    group, key = name.split("/", 1)
+    if group == keys.DATA_GROUP:
+        return keys.DATA_SPECS[key]
+    return (), (keys.META_SPECS.get(key) or np.dtype(np.int64))
+
+
+def open_arrays(path: Path, group: zarr.Group, commit: dict) -> dict[str, zarr.Array]:
+    """Every layout array, checked for dtype, shape and length against the commit."""
+    arrays = {}
+    n, e = commit["num_frames"], commit["num_episodes"]
+    for name in array_names():
+        try:
+            arr = group[name]
+        except KeyError:
+            raise DatasetError(f"{path}: corrupt store, array {name} is missing") from None
+        except Exception as err:
+            raise DatasetError(f"{path}: corrupt store, array {name} is unreadable ({_one_line(err)})") from None
+        if not isinstance(arr, zarr.Array):
+            raise DatasetError(f"{path}: corrupt store, {name} is not an array")
+        tail, dtype = _spec(name)
+        if arr.dtype != dtype or tuple(arr.shape[1:]) != tail:
+            raise DatasetError(
+                f"{path}: corrupt store, {name} is {arr.dtype}{tuple(arr.shape)}, expected {dtype} (N, {tail})"
+            )
+        need = n if name.startswith(keys.DATA_GROUP + "/") else e
+        if arr.shape[0] < need:
+            raise DatasetError(
+                f"{path}: corrupt store, {name} holds {arr.shape[0]} entries but {need} are committed"
+            )
+        arrays[name] = arr
+    return arrays
+
+
+def read_committed(path: Path, arr: zarr.Array, name: str, count: int) -> np.ndarray:
+    """The first `count` entries of an array, loaded; unreadable chunks are a DatasetError."""
+    try:
+        return np.asarray(arr[:count])
+    except Exception as err:
+        raise DatasetError(f"{path}: corrupt store, cannot read {name} ({_one_line(err)})") from None
+
+
+def check_episode_ends(path: Path, ends: np.ndarray, num_frames: int) -> None:
+    if len(ends) and (ends[0] < 1 or np.any(np.diff(ends) < 1) or ends[-1] != num_frames):
+        raise DatasetError(
+            f"{path}: corrupt store, meta/{keys.EPISODE_ENDS} is not increasing to the committed "
+            f"{num_frames} frames (ends at {int(ends[-1])})"
+        )
+    if not len(ends) and num_frames:
+        raise DatasetError(f"{path}: corrupt store, {num_frames} frames committed without episodes")
+
+
+# --- writing ------------------------------------------------------------------------------------
+def _lock(path: Path) -> int:
+    """An exclusive lock on the store directory itself (no lock file to confuse zarr), released
+    by the kernel however the process ends."""
+    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise DatasetError(f"{path}: another process is writing this dataset") from None
+    return fd
+
+
+def _sibling(path: Path, tag: str) -> Path:
+    return path.parent / f".{path.name}.{tag}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+
+
+def remove_dataset(path: Path) -> None:
+    """Delete the dataset at `path` (for --overwrite): renamed aside first, so a kill midway leaves
+    either the old dataset or nothing at the path. Refuses anything that is not a zarr store."""
+    if not path.exists():
+        return
+    if path.is_dir() and not any(path.iterdir()):
+        path.rmdir()
+        return
+    if not (path.is_dir() and (path / "zarr.json").is_file()):
+        raise DatasetError(f"{path}: exists and is not a zarr store; refusing to overwrite it")
+    fd = _lock(path)
+    try:
+        trash = _sibling(path, "trash")
+        path.rename(trash)
+    finally:
+        os.close(fd)
+    shutil.rmtree(trash, ignore_errors=True)
+
+
+class StoreWriter:
+    """Appends committed episodes to a store; `create` or `open` it, then `append` and `close`."""
+
+    def __init__(self, path: Path, group: zarr.Group, attrs: dict, lock_fd: int) -> None:
+        self.path = path
+        self._group = group
+        self._attrs = attrs
+        self._lock_fd = lock_fd
+        self._arrays = open_arrays(path, group, attrs["commit"])
+        self.num_episodes = attrs["commit"]["num_episodes"]
+        self.num_frames = attrs["commit"]["num_frames"]
+
+    # --- opening ---------------------------------------------------------------------------------
+    @classmethod
+    def create(cls, path: str | Path, attrs: dict) -> StoreWriter:
+        """A new empty store at `path` (which must not exist, or be an empty directory) with root
+        `attrs` (format, schema and commit are filled in)."""
+        path = Path(path)
+        if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+            raise DatasetError(f"{path}: exists and is not empty; refusing to create a dataset there")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        for tag in ("creating", "trash"):  # left by a kill while creating or overwriting
+            for stale in path.parent.glob(f".{path.name}.{tag}-*"):
+                shutil.rmtree(stale, ignore_errors=True)
+        tmp = _sibling(path, "creating")
+        try:
+            group = zarr.open_group(str(tmp), mode="w-", zarr_format=3)
+            data, meta = group.create_group(keys.DATA_GROUP), group.create_group(keys.META_GROUP)
+            for key, (tail, dtype) in keys.DATA_SPECS.items():
+                data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
+            for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
+                meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
+            full = {
+                "format": keys.FORMAT,
+                "schema_version": keys.SCHEMA_VERSION,
+                "alignment": keys.ALIGNMENT,
+                **attrs,
+                "commit": {"num_episodes": 0, "num_frames": 0},
+            }
+            group.attrs.update(full)
+            os.replace(tmp, path)  # replaces an empty directory at path, too
+        except BaseException:
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+        return cls.open(path)
+
+    @classmethod
+    def open(cls, path: str | Path) -> StoreWriter:
+        """Open an existing store for appending: lock it, check it, cut it back to its commit."""
+        path = Path(path)
+        open_group(path, mode="r")  # a missing or foreign path is reported before locking it
+        fd = _lock(path)
+        try:
+            group, attrs = open_group(path, mode="r+")
+            writer = cls(path, group, attrs, fd)
+            writer._discard_uncommitted()
+        except BaseException:
+            os.close(fd)
+            raise
+        return writer
+
+    def _discard_uncommitted(self) -> None:
+        """Cut arrays back to the commit (what a kill mid-append leaves) and drop zarr's temp files."""
+        ends = read_committed(self.path, self._arrays[_ends_name()], _ends_name(), self.num_episodes)
+        check_episode_ends(self.path, ends, self.num_frames)  # before cutting anything
+        cut = [name for name, arr in self._arrays.items()
+               if arr.shape[0] > (self.num_frames if name.startswith(keys.DATA_GROUP + "/") else self.num_episodes)]
+        self.trim()
+        if cut:
+            log.info("%s: cut %d arrays back to the last commit", self.path, len(cut))
+        for partial in self.path.rglob("*.partial"):
+            partial.unlink(missing_ok=True)
+
+    # --- attributes ------------------------------------------------------------------------------
+    @property
+    def attrs(self) -> dict:
+        return json.loads(json.dumps(self._attrs))
+
+    def update_attrs(self, changes: dict) -> None:
+        """Rewrite root attributes (one atomic file write); never use it for "commit"."""
+        if "commit" in changes:
+            raise ValueError("StoreWriter.update_attrs: the commit record is written by append() only")
+        self._attrs.update(changes)
+        self._group.attrs.update(changes)
+
+    # --- appending -------------------------------------------------------------------------------
+    def append(self, records: EpisodeRecord | Sequence[EpisodeRecord]) -> None:
+        """Write episodes and commit them together (see the module docstring for the order)."""
+        records = [records] if isinstance(records, EpisodeRecord) else list(records)
+        if not records:
+            return
+        vocab = self._attrs["vocab"]
+        n0, e0 = self.num_frames, self.num_episodes
+        parts: dict[str, list[np.ndarray]] = {}
+        ends = []
+        for offset, record in enumerate(records):
+            record.validate()
+            e = e0 + offset
+            if record.episode_index not in (-1, e):
+                raise ValueError(f"{self.path}: episode {record.episode_index} arrives out of order (next is {e})")
+            for name, value in self._episode_arrays(record, e, vocab).items():
+                parts.setdefault(name, []).append(value)
+            ends.append((ends[-1] if ends else n0) + len(record))
+        values = {name: np.concatenate(v) for name, v in parts.items()}
+        self._write_all({name: (n0 if name.startswith(keys.DATA_GROUP) else e0, v) for name, v in values.items()})
+        self._write_all({_ends_name(): (e0, np.array(ends, dtype=np.int64))})
+        commit = {"num_episodes": e0 + len(records), "num_frames": ends[-1]}
+        self._group.attrs.update({"vocab": vocab, "commit": commit})  # the commit point
+        self._attrs["commit"] = commit
+        self.num_episodes, self.num_frames = commit["num_episodes"], commit["num_frames"]
+
+    @staticmethod
+    def _episode_arrays(record: EpisodeRecord, episode: int, vocab: dict) -> dict[str, np.ndarray]:
+        """Every array's rows for one episode, labels mapped to the dataset's vocabularies."""
+        n = len(record)
+        line_map = np.array([_vocab_index(vocab[keys.VOCAB_LINE], s) for s in record.line_names], dtype=np.int16)
+        junction_map = np.array(
+            [_vocab_index(vocab[keys.VOCAB_JUNCTION], s) for s in record.junction_names] + [keys.NO_JUNCTION],
+            dtype=np.int16,
+        )  # index -1 picks the trailing NO_JUNCTION
+        values = {f"{keys.DATA_GROUP}/{k}": record.data[k] for k in RECORDED_KEYS}
+        values[f"{keys.DATA_GROUP}/{keys.LABEL_LINE}"] = line_map[record.data[keys.LABEL_LINE]]
+        values[f"{keys.DATA_GROUP}/{keys.LABEL_JUNCTION}"] = junction_map[record.data[keys.LABEL_JUNCTION]]
+        values[f"{keys.DATA_GROUP}/{keys.EPISODE_INDEX}"] = np.full(n, episode, dtype=np.int64)
+        values[f"{keys.DATA_GROUP}/{keys.FRAME_INDEX}"] = np.arange(n, dtype=np.int64)
+        meta = {
+            keys.VARIANT: _vocab_index(vocab[keys.VOCAB_VARIANT], record.variant),
+            keys.TRACK: _vocab_index(vocab[keys.VOCAB_TRACK], record.track),
+            keys.SEED: record.seed,
+            keys.TRACK_SEED: record.track_seed,
+            keys.LAP_COMPLETED: record.lap_completed,
+            keys.LAPS: record.laps,
+            keys.LINE_LOSSES: record.line_losses,
+            keys.RUN: record.run,
+        }
+        for key, value in meta.items():
+            values[f"{keys.META_GROUP}/{key}"] = np.array([value], dtype=keys.META_SPECS[key])
+        return values
+
+    def _write_all(self, writes: dict[str, tuple[int, np.ndarray]]) -> None:
+        """Write values at start in each named array, all arrays in one round trip to zarr's event loop
+        (zarr's overhead per call, not I/O, dominates small appends). An array too short first grows
+        by a whole block of chunks, so most appends rewrite no array metadata; `close` trims."""
+        arrays = {name: self._arrays[name] for name in writes}
+        grow = {}
+        for name, (start, v) in writes.items():
+            end, length = start + len(v), arrays[name].shape[0]
+            if end > length:
+                block = keys.GROW_FRAMES if name.startswith(keys.DATA_GROUP + "/") else keys.GROW_EPISODES
+                grow[name] = (-(-end // block) * block, *v.shape[1:])
+
+        async def grow_and_write(arr, shape, start: int, v: np.ndarray) -> None:
+            if shape is not None:
+                await arr.resize(shape)  # in place: updates arr's metadata
+            await arr.setitem(slice(start, start + len(v)), v)
+
+        async def write_all() -> None:
+            await asyncio.gather(*(
+                grow_and_write(arrays[name].async_array, grow.get(name), start, v)
+                for name, (start, v) in writes.items()
+            ))
+
+        zarr_sync(write_all())
+
+    def trim(self) -> None:
+        """Cut every array to the committed length (what plain zarr readers then see)."""
+        for name, arr in self._arrays.items():
+            keep = self.num_frames if name.startswith(keys.DATA_GROUP + "/") else self.num_episodes
+            if arr.shape[0] != keep:
+                arr.resize((keep, *arr.shape[1:]))
+
+    def close(self) -> None:
+        """Trim the arrays and release the lock."""
+        if self._lock_fd is not None:
+            try:
+                self.trim()
+            finally:
+                os.close(self._lock_fd)
+                self._lock_fd = None
+
+    def __enter__(self) -> StoreWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _ends_name() -> str:
+    return f"{keys.META_GROUP}/{keys.EPISODE_ENDS}"
+
+
+def _vocab_index(vocab: list[str], name: str) -> int:
+    """Position of `name` in a vocabulary, appending it when new (vocabularies only grow)."""
+    if name not in vocab:
+        vocab.append(name)
+    return vocab.index(name)
