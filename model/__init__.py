@@ -1,0 +1,40 @@
+"""MT-AFA-PredNet and its baselines, torch only (no imports from the rest of the project).
+
+Every model is built by name from one `ModelConfig`, exposes `.name` and `.config`, and shares one
+interface: `forward(frames, actions) -> SequenceOutput` for training, `init_state(batch)` and
+`step(frame, action, state) -> (prediction of the next frame, state, internals or None)` for the online
+loop. copy_last has no parameters: a training loop reports its loss and skips the optimiser.
+"""
+
+import dataclasses
+
+from torch import nn
+
+from model.baselines import CopyLast, CopyLastState, LSTMPredictor, LSTMState
+from model.config import HEADS, PRESETS, ModelConfig
+from model.interface import SequenceOutput, StepInternals
+from model.mtafa import MTAFAPredNet, PredNetState
+
+# name -> (class, the config fields that define the variant, overriding the given config)
+_VARIANTS: dict[str, tuple[type[nn.Module], dict]] = {
+    "mtafa": (MTAFAPredNet, {"use_action": True}),
+    "copy_last": (CopyLast, {}),
+    "lstm": (LSTMPredictor, {"use_action": False}),
+    "lstm_action": (LSTMPredictor, {"use_action": True}),
+    "prednet": (MTAFAPredNet, {"num_units": 1, "use_action": False}),
+}
+MODEL_NAMES = tuple(_VARIANTS)
+
+
+def build_model(name: str, config: ModelConfig) -> nn.Module:
+    """The model `name` (one of MODEL_NAMES); its `.config` is `config` with the variant's fields set."""
+    if name not in _VARIANTS:
+        raise ValueError(f"unknown model {name!r}; valid names: {', '.join(MODEL_NAMES)}")
+    cls, fields = _VARIANTS[name]
+    return cls(dataclasses.replace(config, **fields))
+
+
+__all__ = [
+    "HEADS", "MODEL_NAMES", "PRESETS", "CopyLast", "CopyLastState", "LSTMPredictor", "LSTMState", "MTAFAPredNet",
+    "ModelConfig", "PredNetState", "SequenceOutput", "StepInternals", "build_model",
+]

@@ -1,0 +1,128 @@
+"""Baselines in MTAFAPredNet's interface (forward / init_state / step, same output types and time alignment).
+
+- `CopyLast`: predicts frame t = frame t-1, the bar every video predictor must clear.
+- `LSTMPredictor`: one LSTM layer on flattened frames, the paper's baseline (Table 3), optionally with the
+  scaled action as extra input.
+PredNet without the action is `MTAFAPredNet` with num_units = 1 and use_action = False (`build_model`).
+The flat baselines report one "layer": the pixel error units of Eq 8.
+"""
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from model.config import ModelConfig
+from model.interface import SequenceOutput, StepInternals, check_sequence, error_units, pixel_head, sequence_loss
+
+
+class CopyLastState(NamedTuple):
+    prediction: torch.Tensor
+    """(B, C, H, W) the last frame seen (zeros before the first)."""
+
+
+class LSTMState(NamedTuple):
+    hidden: torch.Tensor
+    """(1, B, hidden) as nn.LSTM takes it."""
+    cell: torch.Tensor
+    """(1, B, hidden)."""
+    prediction: torch.Tensor
+    """(B, C, H, W) the prediction of the next frame to be scored."""
+
+
+def _previous_frames(frames: torch.Tensor) -> torch.Tensor:
+    """(B, T, C, H, W) -> the frame before each, zeros before the first (nothing seen yet)."""
+    return torch.cat([torch.zeros_like(frames[:, :1]), frames[:, :-1]], 1)  # (B, T, C, H, W)
+
+
+def _pixel_layer_errors(frames: torch.Tensor, predictions: torch.Tensor) -> torch.Tensor:
+    """(B, T, C, H, W) twice -> (B, T, 1) mean error units (Eq 8)."""
+    errors = error_units(frames.flatten(0, 1), predictions.flatten(0, 1))  # (B T, 2C, H, W)
+    return errors.mean((1, 2, 3)).view(*frames.shape[:2], 1)  # (B, T, 1)
+
+
+class CopyLast(nn.Module):
+    name = "copy_last"
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights[:1]), persistent=False)
+
+    def init_state(self, batch: int, device: torch.device | None = None,
+                   dtype: torch.dtype | None = None) -> CopyLastState:
+        cfg = self.config
+        return CopyLastState(torch.zeros(batch, cfg.target_channels[0], *cfg.image_shape, device=device, dtype=dtype))
+
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> SequenceOutput:
+        """It has no parameters: its loss is a reference, not something to train."""
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        predictions = _previous_frames(frames)  # (B, T, C, H, W)
+        layer_errors = _pixel_layer_errors(frames, predictions)  # (B, T, 1)
+        return SequenceOutput(predictions, sequence_loss(layer_errors, self.layer_weights), layer_errors)
+
+    def step(self, frame: torch.Tensor, action: torch.Tensor, state: CopyLastState,
+             return_internals: bool = False) -> tuple[torch.Tensor, CopyLastState, StepInternals | None]:
+        internals = StepInternals(errors=[error_units(frame, state.prediction)]) if return_internals else None
+        return frame, CopyLastState(frame), internals
+
+
+class LSTMPredictor(nn.Module):
+    """x_k = [i_k flattened, (action_scale a_k if use_action)] -> LSTM -> linear -> the prediction of i_{k+1},
+    through the same pixel head as MTAFAPredNet."""
+
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        pixels = config.target_channels[0] * config.image_shape[0] * config.image_shape[1]
+        inputs = pixels + (config.action_dim if config.use_action else 0)
+        self.lstm = nn.LSTM(inputs, config.lstm_hidden, batch_first=True)
+        self.readout = nn.Linear(config.lstm_hidden, pixels)
+        self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights[:1]), persistent=False)
+        if config.head == "residual":
+            # As in MTAFAPredNet: the untrained model is copy-last-frame.
+            nn.init.zeros_(self.readout.weight)
+            nn.init.zeros_(self.readout.bias)
+
+    @property
+    def name(self) -> str:
+        return "lstm_action" if self.config.use_action else "lstm"
+
+    def init_state(self, batch: int, device: torch.device | None = None,
+                   dtype: torch.dtype | None = None) -> LSTMState:
+        reference = self.readout.weight
+        device = reference.device if device is None else device
+        dtype = reference.dtype if dtype is None else dtype
+        cfg = self.config
+        hidden = torch.zeros(1, batch, cfg.lstm_hidden, device=device, dtype=dtype)  # (1, B, hidden)
+        no_frame = torch.zeros(batch, cfg.target_channels[0], *cfg.image_shape, device=device, dtype=dtype)
+        return LSTMState(hidden, torch.zeros_like(hidden), self._predict(hidden[0], no_frame))
+
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> SequenceOutput:
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        hidden, _ = self.lstm(self._inputs(frames[:, :-1], actions[:, :-1]))  # (B, T-1, hidden)
+        # The prediction of frame 0 comes from the zero state, as in init_state.
+        hidden = torch.cat([torch.zeros_like(hidden[:, :1]), hidden], 1)  # (B, T, hidden)
+        predictions = self._predict(hidden, _previous_frames(frames))  # (B, T, C, H, W)
+        layer_errors = _pixel_layer_errors(frames, predictions)  # (B, T, 1)
+        return SequenceOutput(predictions, sequence_loss(layer_errors, self.layer_weights), layer_errors)
+
+    def step(self, frame: torch.Tensor, action: torch.Tensor, state: LSTMState,
+             return_internals: bool = False) -> tuple[torch.Tensor, LSTMState, StepInternals | None]:
+        internals = StepInternals(errors=[error_units(frame, state.prediction)]) if return_internals else None
+        output, (hidden, cell) = self.lstm(self._inputs(frame, action).unsqueeze(1), (state.hidden, state.cell))
+        prediction = self._predict(output[:, 0], frame)  # (B, C, H, W)
+        return prediction, LSTMState(hidden, cell, prediction), internals
+
+    def _inputs(self, frames: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """(..., C, H, W) and (..., A) -> (..., C H W [+ A])."""
+        flat = frames.flatten(-3)  # (..., C H W)
+        if not self.config.use_action:
+            return flat
+        return torch.cat([flat, actions * self.config.action_scale], -1)  # (..., C H W + A)
+
+    def _predict(self, hidden: torch.Tensor, last_frames: torch.Tensor) -> torch.Tensor:
+        """(..., hidden) -> (..., C, H, W) through the pixel head."""
+        return pixel_head(self.config.head, self.readout(hidden).view(last_frames.shape), last_frames)

@@ -1,0 +1,127 @@
+"""`ModelConfig`: one frozen config for MT-AFA-PredNet and its baselines, saved as JSON in checkpoints.
+
+Every tuple field has one entry per layer, bottom (the frame, layer 1 of the paper) first; the number of
+layers L is their common length. `PRESETS` holds the time-constant settings of the paper.
+"""
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+HEADS = ("residual", "direct")
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    image_shape: tuple[int, int] = (8, 12)
+    """(H, W) of a camera frame; each must be divisible by pool_size ** (L - 1)."""
+    target_channels: tuple[int, ...] = (1, 4, 8)
+    """Channels of the target X_l and prediction X-hat_l (Eq 6, 7); the first is the frame's channels."""
+    unit_channels: tuple[int, ...] = (4, 8, 8)
+    """Channels of each generative unit's ConvLSTM output R^d_l (Eq 9). Small on purpose: an 8x12 binary
+    frame holds little, and the 2-core CPU must train at >= 100 sequences/s and step the online loop in a
+    fraction of the 20 ms control period (bench/model.py)."""
+    num_units: int = 3
+    """N, generative units per layer, mixed by the action attention (Eq 5, 10)."""
+    taus: tuple[float, ...] = (1.0, 1.1, 1.3)
+    """Time constant tau_l per layer (Eq 9, Table 1); tau = 1 is a plain ConvLSTM update."""
+    kernel_size: int = 3
+    """All convolutions (Table 1)."""
+    padding: int = 1
+    """Must be kernel_size // 2 so every convolution keeps the layer's spatial size (Table 1)."""
+    pool_size: int = 2
+    """Max-pooling between layers (Eq 6, Table 1), and the stride of the top-down DeConv (Eq 9)."""
+    action_dim: int = 2
+    """A, the motor action a(t): the left and right wheel velocity commands in rad/s."""
+    action_scale: float = 0.1
+    """Fixed factor on the raw action before the attention or LSTM sees it: wheel velocities reach about
+    15 rad/s, and O(1) inputs keep the softmax out of saturation at initialisation."""
+    use_action: bool = True
+    """False: the N units are mixed with equal weights, independent of the action (with num_units = 1,
+    the PredNet ablation) and the LSTM baseline ignores the action."""
+    head: str = "residual"
+    """Bottom-layer output: "residual" predicts the last frame plus a learned change, "direct" the paper's
+    f(Conv(R_1)) (Eq 7); both saturate to [0, 1]. Residual is the default: with about 1.5% of pixels
+    changing per step, it starts at copy-last-frame and only has to learn the change (see bench/model.py
+    --heads for the comparison)."""
+    layer_loss_weights: tuple[float, ...] = (1.0, 0.1, 0.1)
+    """lambda_l of the PredNet loss: the weight of layer l's mean error units (0.1 above the frame, as the
+    PredNet "L_all" model)."""
+    lstm_hidden: int = 128
+    """Hidden size of the LSTM baselines."""
+
+    def __post_init__(self) -> None:
+        _require(len(self.image_shape) == 2 and all(_is_int(s) and s > 0 for s in self.image_shape),
+                 "image_shape", self.image_shape, "must be two positive ints (H, W)")
+        num_layers = len(self.unit_channels)
+        _require(num_layers >= 1, "unit_channels", self.unit_channels, "needs at least one layer")
+        for name in ("target_channels", "taus", "layer_loss_weights"):
+            value = getattr(self, name)
+            _require(len(value) == num_layers, name, value,
+                     f"needs one entry per layer ({num_layers}, the length of unit_channels)")
+        for name in ("target_channels", "unit_channels"):
+            value = getattr(self, name)
+            _require(all(_is_int(c) and c >= 1 for c in value), name, value, "must be positive ints")
+        for layer, tau in enumerate(self.taus):
+            _require(math.isfinite(tau) and tau >= 1.0, f"taus[{layer}]", tau,
+                     "must be >= 1 (Eq 9 mixes 1 - 1/tau of the old state; tau < 1 would extrapolate)")
+        _require(all(math.isfinite(w) and w >= 0 for w in self.layer_loss_weights), "layer_loss_weights",
+                 self.layer_loss_weights, "must be finite and >= 0")
+        _require(_is_int(self.num_units) and self.num_units >= 1, "num_units", self.num_units, "must be >= 1")
+        _require(_is_int(self.kernel_size) and self.kernel_size >= 1 and self.kernel_size % 2 == 1,
+                 "kernel_size", self.kernel_size, "must be a positive odd int")
+        _require(self.padding == self.kernel_size // 2, "padding", self.padding,
+                 f"must be kernel_size // 2 = {self.kernel_size // 2} to keep the spatial size")
+        _require(_is_int(self.pool_size) and self.pool_size >= 1, "pool_size", self.pool_size, "must be >= 1")
+        factor = self.pool_size ** (num_layers - 1)
+        _require(all(s % factor == 0 for s in self.image_shape), "image_shape", self.image_shape,
+                 f"must be divisible by pool_size ** (L - 1) = {factor} for L = {num_layers} layers")
+        _require(_is_int(self.action_dim) and self.action_dim >= 1, "action_dim", self.action_dim, "must be >= 1")
+        _require(math.isfinite(self.action_scale) and self.action_scale > 0, "action_scale", self.action_scale,
+                 "must be finite and > 0")
+        _require(isinstance(self.use_action, bool), "use_action", self.use_action, "must be a bool")
+        _require(self.head in HEADS, "head", self.head, f"must be one of {HEADS}")
+        _require(_is_int(self.lstm_hidden) and self.lstm_hidden >= 1, "lstm_hidden", self.lstm_hidden,
+                 "must be >= 1")
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.unit_channels)
+
+    def layer_shape(self, layer: int) -> tuple[int, int]:
+        """(h, w) of layer `layer` (0 = the frame)."""
+        factor = self.pool_size ** layer
+        return self.image_shape[0] // factor, self.image_shape[1] // factor
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists)."""
+        return {key: list(value) if isinstance(value, tuple) else value
+                for key, value in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "ModelConfig":
+        known = {field.name for field in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"ModelConfig.from_dict: unknown fields {unknown} (known: {sorted(known)})")
+        return cls(**{key: tuple(value) if isinstance(value, list) else value for key, value in data.items()})
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _require(ok: bool, field: str, value: Any, why: str) -> None:
+    if not ok:
+        raise ValueError(f"ModelConfig.{field}={value!r}: {why}")
+
+
+PRESETS: dict[str, ModelConfig] = {
+    # Table 1, the line-tracer experiment: the default.
+    "table1": ModelConfig(),
+    # The time constants quoted under Figures 5-7.
+    "figures": ModelConfig(taus=(1.0, 1.3, 2.0)),
+    # Every layer a plain ConvLSTM: the multiple-time-scale ablation.
+    "tau1": ModelConfig(taus=(1.0, 1.0, 1.0)),
+}

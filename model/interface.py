@@ -1,0 +1,80 @@
+"""What every predictor in `model/` returns, and the pieces of the PredNet loss they share.
+
+Time alignment, common to all models: `frames[:, k]` is frame i_k and `actions[:, k]` the command u_k
+executed between frames k and k + 1. `predictions[:, t]` is the prediction of frame t from frames[:, :t]
+and actions[:, :t]; `predictions[:, 0]` comes from the initial state and is not scored by the loss.
+"""
+
+from dataclasses import dataclass, field
+
+import torch
+import torch.nn.functional as F
+
+
+@dataclass(frozen=True)
+class SequenceOutput:
+    predictions: torch.Tensor
+    """(B, T, C, H, W) probabilities in [0, 1]; [:, t] predicts frames[:, t]."""
+    loss: torch.Tensor
+    """Scalar: the model's training loss (for the PredNet models, all layers weighted)."""
+    layer_errors: torch.Tensor
+    """(B, T, L) unweighted mean error units per layer and time (Eq 8); L = 1 for the flat baselines."""
+
+    @property
+    def frame_error(self) -> torch.Tensor:
+        """Scalar: the scored (t >= 1) mean bottom-layer error, defined alike for every model. It is half the
+        mean absolute pixel error, since one of the two error populations of Eq 8 is always zero."""
+        return self.layer_errors[:, 1:, 0].mean()
+
+
+@dataclass(frozen=True)
+class StepInternals:
+    """Per-layer lists (bottom first) from one `step`, for Figures 5-7. `errors` are E_l(k) of the frame just
+    scored; the other entries belong to the updated state at time k + 1."""
+
+    unit_outputs: list[torch.Tensor] = field(default_factory=list)
+    """(B, N, C_l, h, w) each generative unit's output R^d_l (Eq 9)."""
+    mixed: list[torch.Tensor] = field(default_factory=list)
+    """(B, C_l, h, w) the attention-weighted sum R_l (Eq 10)."""
+    attention: list[torch.Tensor] = field(default_factory=list)
+    """(B, N) attention weights over the units (Eq 5)."""
+    errors: list[torch.Tensor] = field(default_factory=list)
+    """(B, 2 * C_target_l, h, w) error units E_l (Eq 8)."""
+    unit_images: list[torch.Tensor] = field(default_factory=list)
+    """(B, N, C_target_l, h, w) the prediction each unit alone would generate (Eq 7 on R^d_l); at the bottom
+    through the model's pixel head, so it is an image in [0, 1]."""
+
+
+def error_units(target: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
+    """Eq 8: [ReLU(X - X-hat); ReLU(X-hat - X)] along the channel axis."""
+    difference = target - prediction  # (B, C, h, w)
+    return F.relu(torch.cat([difference, -difference], 1))  # (B, 2C, h, w)
+
+
+def pixel_head(head: str, output: torch.Tensor, last_frame: torch.Tensor) -> torch.Tensor:
+    """The bottom-layer prediction, saturated to the pixel range [0, 1] as PredNet's SatLU: "direct" is
+    f(Conv(R_1)) of Eq 7 (ReLU, then the saturation); "residual" adds `output` as a change to the last frame.
+    A sigmoid instead trains worse here: on a tiny batch of moving bars the direct head stalls at the blank
+    frame, where the sigmoid's gradient has vanished, while the clamp fits it."""
+    if head == "residual":
+        output = last_frame + output
+    return torch.clamp(output, 0.0, 1.0)
+
+
+def sequence_loss(layer_errors: torch.Tensor, layer_weights: torch.Tensor) -> torch.Tensor:
+    """PredNet's loss: sum_t w_t sum_l lambda_l mean(E_l(t)), averaged over the batch. w_0 = 0 because the
+    first prediction comes from the empty initial state; the other steps share equal weight, so the scale
+    does not depend on T."""
+    return (layer_errors[:, 1:] * layer_weights).sum(-1).mean()  # (B, T-1, L) -> scalar
+
+
+def check_sequence(frames: torch.Tensor, actions: torch.Tensor, image_channels: int, image_shape: tuple[int, int],
+                   action_dim: int) -> None:
+    """Clear errors for the shapes `forward` expects, instead of a convolution's complaint."""
+    expected = (image_channels, *image_shape)
+    if frames.dim() != 5 or tuple(frames.shape[2:]) != expected:
+        raise ValueError(f"frames must be (B, T, {', '.join(map(str, expected))}), got {tuple(frames.shape)}")
+    if frames.shape[1] < 2:
+        raise ValueError(f"a sequence needs T >= 2 frames (the first is not scored), got T={frames.shape[1]}")
+    if actions.dim() != 3 or actions.shape[:2] != frames.shape[:2] or actions.shape[2] != action_dim:
+        raise ValueError(f"actions must be (B, T, {action_dim}) with frames' B, T, got {tuple(actions.shape)}")

@@ -1,0 +1,208 @@
+"""MT-AFA-PredNet: a PredNet whose generative units are mixed by the motor action, with a time constant
+per layer (Zhong et al., "Encoding Longer-Term Contextual Information with Predictive Coding and
+Ego-Motion", section 3; equation numbers below are the paper's).
+
+Per layer l = 1..L (index 0..L-1 in code), with N generative units (GU) d = 1..N:
+
+    X_l(t)   = i(t) at l = 1, MaxPool(ReLU(Conv(E_{l-1}(t)))) above                        (Eq 6)
+    X^_l(t)  = ReLU(Conv(R_l(t))), at l = 1 saturated to [0, 1] (or the residual head)    (Eq 7)
+    E_l(t)   = [ReLU(X_l(t) - X^_l(t)); ReLU(X^_l(t) - X_l(t))]                            (Eq 8)
+    R^d_l(t) = (1 - 1/tau_l) R^d_l(t-1)
+               + (1/tau_l) ConvLSTM_d(E_l(t-1), R_l(t-1), DeConv(R_{l+1}(t)))               (Eq 9, 3)
+    R_l(t)   = sum_d attention_d(a(t)) R^d_l(t),  attention(a) = softmax_d(W_l a + b_l)     (Eq 10, 5)
+
+Eq 3 and 9 are printed garbled in the paper (R(t) on both sides); the leaky-integrator form above is the
+MTRNN update they cite, and tau_l = 1 makes it a plain ConvLSTM step. Eq 4's extra normalisation is
+dropped: the softmax of Eq 5 already sums to one. Each unit has its own ConvLSTM weights and cell state,
+and all units of a layer read the same inputs, so one convolution computes the gates of all N units.
+
+Time alignment. frames[:, k] = i_k; actions[:, k] = a_k, the wheel command executed between frames k and
+k + 1. The prediction of frame t, X^_1(t), is made from R_1(t), which Eq 9 computes from E(t-1) (so from
+frames up to t-1) and which Eq 10 mixes with attention(a_{t-1}): the action that moves the camera from
+frame t-1 to frame t. One `step(i_k, a_k, state)` therefore
+  1. scores the stored prediction of frame k: E_l(k) bottom-up (Eq 6-8), then
+  2. updates top-down (l = L..1, since R_l needs R_{l+1} of the same time) to R(k+1) with attention(a_k)
+     (Eq 9, 10, 5) and returns X^_1(k+1) (Eq 7), the prediction of frame k + 1.
+The initial state is all zeros, so predictions[:, 0] = X^_1 of R_1 = 0, which the loss does not score.
+`forward` runs exactly these two halves over a sequence, so stepping reproduces it.
+
+Loss, as in PredNet (Lotter et al. 2017): sum_t w_t sum_l lambda_l mean(E_l(t)), with w_0 = 0 and equal w_t
+after, lambda_l = ModelConfig.layer_loss_weights.
+"""
+
+from typing import NamedTuple
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from model.config import ModelConfig
+from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
+                             sequence_loss)
+
+
+class PredNetState(NamedTuple):
+    """Recurrent state at time t, per layer (bottom first). Unit tensors keep the N units side by side in
+    the channel axis, unit d in channels [d C_l, (d + 1) C_l), so the step needs no reshapes; `internals`
+    shows them as (B, N, C_l, h, w)."""
+
+    unit_outputs: tuple[torch.Tensor, ...]
+    """(B, N C_l, h, w) R^d_l(t), each unit's leaky output (Eq 9)."""
+    cells: tuple[torch.Tensor, ...]
+    """(B, N C_l, h, w) each unit's ConvLSTM cell state."""
+    mixed: tuple[torch.Tensor, ...]
+    """(B, C_l, h, w) R_l(t) (Eq 10)."""
+    prediction: torch.Tensor
+    """(B, C, H, W) X^_1(t), the prediction of the next frame to be scored."""
+
+
+class MTAFAPredNet(nn.Module):
+    def __init__(self, config: ModelConfig):
+        super().__init__()
+        self.config = config
+        targets, units, k = config.target_channels, config.unit_channels, config.kernel_size
+        num_layers, num_units = config.num_layers, config.num_units
+        # Eq 6: layer l's target from the errors of layer l - 1.
+        self.target_convs = nn.ModuleList(
+            nn.Conv2d(2 * targets[l - 1], targets[l], k, padding=config.padding) for l in range(1, num_layers))
+        # Eq 7: the prediction of each layer from its mixed R_l (at the bottom, the pixel head).
+        self.prediction_convs = nn.ModuleList(
+            nn.Conv2d(units[l], targets[l], k, padding=config.padding) for l in range(num_layers))
+        # Eq 9: the gates (i, f, o, g) x N units x C_l from [E_l(t-1), R_l(t-1), DeConv(R_{l+1}(t))].
+        self.gate_convs = nn.ModuleList(
+            nn.Conv2d(2 * targets[l] + units[l] * (2 if l + 1 < num_layers else 1),
+                      4 * num_units * units[l], k, padding=config.padding)
+            for l in range(num_layers))
+        # Eq 9's DeConv: kernel = stride = pool_size undoes the pooling exactly; it projects R_{l+1} to layer
+        # l's unit channels, which keeps the gate convolution (the bulk of the step's arithmetic) small.
+        self.deconvs = nn.ModuleList(
+            nn.ConvTranspose2d(units[l + 1], units[l], config.pool_size, stride=config.pool_size)
+            for l in range(num_layers - 1))
+        # Eq 5: one linear score per layer and unit; the bias lets a stopped robot (a = 0) prefer a unit.
+        self.attention = nn.Linear(config.action_dim, num_layers * num_units) if config.use_action else None
+        self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights), persistent=False)
+        if config.head == "residual":
+            # The change starts at zero, so the untrained model is copy-last-frame, the bar to clear.
+            nn.init.zeros_(self.prediction_convs[0].weight)
+            nn.init.zeros_(self.prediction_convs[0].bias)
+
+    @property
+    def name(self) -> str:
+        return "mtafa" if self.config.use_action else "prednet"
+
+    def init_state(self, batch: int, device: torch.device | None = None,
+                   dtype: torch.dtype | None = None) -> PredNetState:
+        reference = self.gate_convs[0].weight
+        device = reference.device if device is None else device
+        dtype = reference.dtype if dtype is None else dtype
+        cfg = self.config
+        units, mixed = [], []
+        for l, channels in enumerate(cfg.unit_channels):
+            shape = cfg.layer_shape(l)
+            units.append(torch.zeros(batch, cfg.num_units * channels, *shape, device=device, dtype=dtype))
+            mixed.append(torch.zeros(batch, channels, *shape, device=device, dtype=dtype))  # (B, C_l, h, w)
+        no_frame = torch.zeros(batch, cfg.target_channels[0], *cfg.image_shape, device=device, dtype=dtype)
+        prediction = self._pixel_prediction(mixed[0], no_frame)  # (B, C, H, W)
+        return PredNetState(tuple(units), tuple(torch.zeros_like(u) for u in units), tuple(mixed), prediction)
+
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> SequenceOutput:
+        """frames (B, T, C, H, W) in [0, 1], actions (B, T, A) in rad/s -> predictions (B, T, C, H, W)."""
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        batch, steps = frames.shape[:2]
+        state = self.init_state(batch, frames.device, frames.dtype)
+        attention = self._attention(actions)  # (B, T, L, N)
+        predictions, layer_errors = [], []
+        for t, (frame, attention_t) in enumerate(zip(frames.unbind(1), attention.unbind(1))):
+            predictions.append(state.prediction)
+            errors = self._bottom_up(frame, state)
+            layer_errors.append(torch.stack([e.mean((1, 2, 3)) for e in errors], 1))  # (B, L)
+            if t + 1 < steps:  # the update to T would predict a frame the sequence does not have
+                state = self._top_down(frame, errors, attention_t, state)
+        layer_errors = torch.stack(layer_errors, 1)  # (B, T, L)
+        return SequenceOutput(predictions=torch.stack(predictions, 1),  # (B, T, C, H, W)
+                              loss=sequence_loss(layer_errors, self.layer_weights), layer_errors=layer_errors)
+
+    def step(self, frame: torch.Tensor, action: torch.Tensor, state: PredNetState,
+             return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:
+        """Score `state.prediction` against `frame` (i_k), update with `action` (a_k) and return the
+        prediction of frame k + 1 (B, C, H, W), the new state, and the internals if asked for."""
+        errors = self._bottom_up(frame, state)
+        attention = self._attention(action)  # (B, L, N)
+        state = self._top_down(frame, errors, attention, state)
+        internals = self._internals(frame, errors, attention, state) if return_internals else None
+        return state.prediction, state, internals
+
+    def _attention(self, actions: torch.Tensor) -> torch.Tensor:
+        """Eq 5: (..., A) -> (..., L, N) weights over the units, positive and summing to one."""
+        shape = (*actions.shape[:-1], self.config.num_layers, self.config.num_units)
+        if self.attention is None:
+            return actions.new_full(shape, 1.0 / self.config.num_units)
+        scaled = actions * self.config.action_scale  # (..., A), O(1) for the softmax
+        scores = F.linear(scaled, self.attention.weight, self.attention.bias)  # (..., L N)
+        return torch.softmax(scores.view(shape), -1)  # (..., L, N)
+
+    def _bottom_up(self, frame: torch.Tensor, state: PredNetState) -> list[torch.Tensor]:
+        """Eq 6-8 at time k: the error units E_l(k) of every layer."""
+        pad, pool = self.config.padding, self.config.pool_size
+        errors = [error_units(frame, state.prediction)]  # (B, 2C, H, W)
+        for l in range(1, self.config.num_layers):
+            # F.conv2d on the modules' weights skips nn.Module.__call__: a tenth of the online step on CPU.
+            conv = self.target_convs[l - 1]
+            # Pooling before the ReLU gives the same maximum (ReLU is monotone) on a quarter of the values.
+            target = F.conv2d(errors[-1], conv.weight, conv.bias, padding=pad)  # (B, C_l, 2h, 2w)
+            target = F.relu(F.max_pool2d(target, pool))  # (B, C_l, h, w), Eq 6
+            conv = self.prediction_convs[l]
+            prediction = F.relu(F.conv2d(state.mixed[l], conv.weight, conv.bias, padding=pad))  # Eq 7
+            errors.append(error_units(target, prediction))  # (B, 2 C_l, h, w), Eq 8
+        return errors
+
+    def _top_down(self, frame: torch.Tensor, errors: list[torch.Tensor], attention: torch.Tensor,
+                  state: PredNetState) -> PredNetState:
+        """Eq 9, 10 from time k to k + 1, top layer first; attention (B, L, N) is of a_k."""
+        cfg = self.config
+        pad, pool, num_units = cfg.padding, cfg.pool_size, cfg.num_units
+        units, cells, mixed = [None] * cfg.num_layers, [None] * cfg.num_layers, [None] * cfg.num_layers
+        for l in reversed(range(cfg.num_layers)):
+            inputs = [errors[l], state.mixed[l]]
+            if l + 1 < cfg.num_layers:
+                deconv = self.deconvs[l]
+                upsampled = F.conv_transpose2d(mixed[l + 1], deconv.weight, deconv.bias, stride=pool)
+                inputs.append(upsampled)  # (B, C_l, h, w)
+            conv = self.gate_convs[l]
+            gates = F.conv2d(torch.cat(inputs, 1), conv.weight, conv.bias, padding=pad)  # (B, 4 N C, h, w)
+            # Channel blocks (i, f, o | g), each N x C: every unit is its own ConvLSTM, computed together.
+            sigmoid_part, candidate = gates.split([3 * gates.shape[1] // 4, gates.shape[1] // 4], 1)
+            in_gate, forget_gate, out_gate = torch.sigmoid(sigmoid_part).chunk(3, 1)  # (B, N C, h, w) each
+            cells[l] = torch.addcmul(forget_gate * state.cells[l], in_gate, torch.tanh(candidate))
+            output = out_gate * torch.tanh(cells[l])  # (B, N C, h, w), the ConvLSTM outputs
+            tau = cfg.taus[l]
+            # Eq 9: lerp(old, new, 1/tau) = (1 - 1/tau) old + (1/tau) new; tau = 1 is skipped to stay exact.
+            units[l] = output if tau == 1.0 else torch.lerp(state.unit_outputs[l], output, 1.0 / tau)
+            batch, _, height, width = output.shape
+            mixed[l] = torch.bmm(attention[:, l:l + 1], units[l].view(batch, num_units, -1))  # (B, 1, C h w), Eq 10
+            mixed[l] = mixed[l].view(batch, -1, height, width)  # (B, C, h, w)
+        prediction = self._pixel_prediction(mixed[0], frame)  # (B, C, H, W), Eq 7
+        return PredNetState(tuple(units), tuple(cells), tuple(mixed), prediction)
+
+    def _pixel_prediction(self, mixed_bottom: torch.Tensor, last_frame: torch.Tensor) -> torch.Tensor:
+        """Eq 7 at the bottom: (B, C_1, H, W) R_1 -> (B, C, H, W) in [0, 1]."""
+        conv = self.prediction_convs[0]
+        output = F.conv2d(mixed_bottom, conv.weight, conv.bias, padding=self.config.padding)
+        return pixel_head(self.config.head, output, last_frame)
+
+    def _internals(self, frame: torch.Tensor, errors: list[torch.Tensor], attention: torch.Tensor,
+                   state: PredNetState) -> StepInternals:
+        num_units = self.config.num_units
+        unit_outputs, unit_images = [], []
+        for l, flat in enumerate(state.unit_outputs):
+            units = flat.unflatten(1, (num_units, -1))  # (B, N, C_l, h, w)
+            alone = units.flatten(0, 1)  # (B N, C_l, h, w): each unit as if it were the whole mixture
+            if l == 0:
+                image = self._pixel_prediction(alone, frame.repeat_interleave(num_units, 0))
+            else:
+                image = F.relu(self.prediction_convs[l](alone))  # Eq 7
+            unit_outputs.append(units)
+            unit_images.append(image.unflatten(0, units.shape[:2]))  # (B, N, C_target, h, w)
+        return StepInternals(unit_outputs=unit_outputs, mixed=list(state.mixed),
+                             attention=list(attention.unbind(1)), errors=errors, unit_images=unit_images)

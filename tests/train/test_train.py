@@ -1,0 +1,135 @@
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from collect import open_dataset
+from model import MODEL_NAMES
+from train.checkpoint import CheckpointError, load_checkpoint
+from train.cli import main as train_main
+from train.config import TrainConfig
+from train.evaluate import EvalConfig
+from train.evaluate import run as evaluate
+from train.trainer import TrainingError, run
+
+
+def _cfg(data, out, **kw):
+    base = dict(data=data, out=out, steps=8, seed=0, batch=4, window=6, eval_every=4, log_every=0,
+                rerun="none", progress=False, threads=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def test_training_writes_a_self_describing_checkpoint(tiny_dataset, tmp_path):
+    result = run(_cfg(tiny_dataset, tmp_path / "run"))
+    ckpt = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert ckpt["step"] == 8 == result.step
+    assert ckpt["model_name"] == "mtafa"
+    assert ckpt["dataset"]["fingerprint"] == open_dataset(tiny_dataset).fingerprint()
+    assert ckpt["dataset"]["image_shape"] == [8, 12]
+    assert {"torch", "numpy", "zarr"} <= set(ckpt["versions"])
+    assert ckpt["train_config"]["seed"] == 0 and "model_config" in ckpt and ckpt["optimizer_state"]
+    assert set(ckpt["split"]["train"]).isdisjoint(ckpt["split"]["val"])
+    assert math.isfinite(result.val_loss)
+    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    assert [h["step"] for h in metrics["history"]] == [4, 8]
+
+
+def test_training_is_deterministic_and_lowers_the_loss(tiny_dataset, tmp_path):
+    a = run(_cfg(tiny_dataset, tmp_path / "a", steps=30, eval_every=30))
+    b = run(_cfg(tiny_dataset, tmp_path / "b", steps=30, eval_every=30))
+    assert a.train_loss == b.train_loss and a.val_loss == b.val_loss
+    wa = load_checkpoint(tmp_path / "a")["model_state"]
+    wb = load_checkpoint(tmp_path / "b")["model_state"]
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    c = run(_cfg(tiny_dataset, tmp_path / "c", steps=30, eval_every=30, seed=1))
+    assert c.train_loss != a.train_loss
+
+
+def test_resume_reaches_the_same_loss_as_an_uninterrupted_run(tiny_dataset, tmp_path):
+    whole = run(_cfg(tiny_dataset, tmp_path / "whole", steps=12))
+    run(_cfg(tiny_dataset, tmp_path / "parts", steps=4))  # as if killed right after the step-4 checkpoint
+    resumed = run(_cfg(tiny_dataset, tmp_path / "parts", steps=12, resume=True))
+    assert resumed.train_loss == whole.train_loss and resumed.val_loss == whole.val_loss
+    a, b = load_checkpoint(tmp_path / "whole")["model_state"], load_checkpoint(tmp_path / "parts")["model_state"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_resume_with_another_config_names_the_difference(tiny_dataset, tmp_path):
+    run(_cfg(tiny_dataset, tmp_path / "r", steps=4))
+    with pytest.raises(CheckpointError, match="lr"):
+        run(_cfg(tiny_dataset, tmp_path / "r", steps=8, lr=0.1, resume=True))
+    with pytest.raises(CheckpointError, match="already there"):
+        run(_cfg(tiny_dataset, tmp_path / "r", steps=8))
+
+
+def test_truncated_checkpoint_is_a_one_line_error(tiny_dataset, tmp_path):
+    run(_cfg(tiny_dataset, tmp_path / "t", steps=4))
+    path = tmp_path / "t" / "checkpoint.pt"
+    path.write_bytes(path.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="truncated or corrupt") as err:
+        load_checkpoint(path)
+    assert "\n" not in str(err.value)
+    assert train_main(["--data", str(tiny_dataset), "--out", str(tmp_path / "t"), "--resume", "--rerun", "none",
+                       "--no-progress"]) == 2
+
+
+def test_exploding_loss_stops_and_names_the_last_good_checkpoint(tiny_dataset, tmp_path):
+    with pytest.raises(TrainingError, match=r"step 1 .*checkpoint\.pt \(step 0\)"):
+        run(_cfg(tiny_dataset, tmp_path / "x", max_loss=1e-9))
+    assert load_checkpoint(tmp_path / "x")["step"] == 0  # the last good one is still there
+
+
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_every_model_trains_with_the_same_command(tiny_dataset, tmp_path, name):
+    code = train_main(["--data", str(tiny_dataset), "--out", str(tmp_path / name), "--steps", "2",
+                       "--model", name, "--batch", "2", "--window", "5", "--eval-every", "2", "--rerun", "none",
+                       "--no-progress", "--threads", "1"])
+    assert code == 0
+    assert load_checkpoint(tmp_path / name)["model_name"] == name
+
+
+def test_bad_flags_are_one_line_errors(tiny_dataset, tmp_path, capsys):
+    assert train_main(["--data", str(tmp_path / "missing.zarr"), "--out", str(tmp_path / "o")]) == 2
+    assert train_main(["--data", str(tiny_dataset), "--out", str(tmp_path / "o"), "--window", "1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("linetracer-train: ") for line in err)
+
+
+def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
+    run(_cfg(tiny_dataset, tmp_path / "m", steps=6))
+    run(_cfg(tiny_dataset, tmp_path / "p", steps=6, model="prednet"))
+    out = tmp_path / "eval.json"
+    report = evaluate(EvalConfig(checkpoint=tmp_path / "m", data=tiny_dataset, out=out,
+                                 baselines=(tmp_path / "p",), horizon=5, rollout_every=20, threads=1))
+    assert set(report["models"]) == {"copy_last", "mtafa", "prednet"}
+    assert json.loads(out.read_text())["dataset"]["fingerprint"] == open_dataset(tiny_dataset).fingerprint()
+    assert out.with_suffix(".md").read_text().count("| mtafa |") == 1
+    # copy-last's MSE is exactly the mean squared frame-to-frame change of the held-out episodes.
+    ds = open_dataset(tiny_dataset)
+    sq, n = 0.0, 0
+    for e in report["episodes"]:
+        frames = ds.episode(e)["observation.image"].astype(np.float64)
+        sq += ((frames[1:] - frames[:-1]) ** 2).sum()
+        n += frames[1:].size
+    assert report["models"]["copy_last"]["mse_soft"] == pytest.approx(sq / n)
+    # Rolling copy-last out changes nothing: every horizon scores the same frames as at k = 1 or worse.
+    for m in report["models"].values():
+        assert len(m["rollout_mse_soft"]) == 5 and all(math.isfinite(v) for v in m["rollout_mse_soft"])
+    assert report["goals"] and {g["baseline"] for g in report["goals"]} >= {"copy_last", "prednet"}
+
+
+def test_evaluation_refuses_a_held_out_split_of_another_dataset(tiny_dataset, tmp_path):
+    from collect import CollectConfig
+    from collect import run as collect
+
+    other = tmp_path / "other.zarr"
+    collect(CollectConfig(out=str(other), variants="base", episodes=2, steps=30, seed=5, progress=False))
+    run(_cfg(tiny_dataset, tmp_path / "m", steps=2))
+    with pytest.raises(ValueError, match="another dataset"):
+        evaluate(EvalConfig(checkpoint=tmp_path / "m", data=other, out=tmp_path / "e.json"))
+    report = evaluate(EvalConfig(checkpoint=tmp_path / "m", data=other, out=tmp_path / "e.json", episodes="all",
+                                 horizon=3, threads=1))
+    assert report["episodes"] == [0, 1]

@@ -1,0 +1,99 @@
+"""`TrainConfig`: everything `linetracer-train` needs, saved into every checkpoint."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+# Fields that may change between a run and its `--resume` without changing what is computed.
+RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Train MT-AFA-PredNet (or a baseline) on a dataset from `linetracer-collect`."""
+
+    data: Path
+    """Dataset (zarr store) written by linetracer-collect."""
+    out: Path
+    """Run directory: checkpoint.pt, train.rrd, metrics.json land here."""
+    steps: int = 1500
+    """Optimizer steps (one batch each)."""
+    seed: int = 0
+    """Seed of the initial weights, the validation split and the batch sampling."""
+    model: str = "mtafa"
+    """mtafa, prednet (no action, N = 1), lstm, lstm_action or copy_last."""
+    preset: str = "table1"
+    """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1)."""
+    head: str = ""
+    """Output head override: residual or direct (empty: the preset's, residual)."""
+    batch: int = 16
+    """Windows per batch."""
+    window: int = 20
+    """Frames per training window (0.4 s); the first frame of a window is never scored."""
+    lr: float = 3e-3
+    """Adam learning rate."""
+    grad_clip: float = 1.0
+    """Clip the gradient norm to this (0: off)."""
+    val_fraction: float = 0.2
+    """Fraction of episodes (or variants, with --split variant) held out for validation and evaluation."""
+    split: str = "episode"
+    """episode: hold out random episodes of every variant; variant: hold out whole variants."""
+    val_variants: tuple[str, ...] = ()
+    """With --split variant: the variants to hold out (empty: drawn from the seed)."""
+    eval_every: int = 250
+    """Steps between validation losses and checkpoints."""
+    log_every: int = 500
+    """Steps between Rerun logs of a validation sequence with the GU representations (0: never)."""
+    rerun: str = "file"
+    """Rerun sink: file (RUN_DIR/train.rrd), spawn (open a viewer), 'connect ADDR', or none."""
+    resume: bool = False
+    """Continue the run in --out from its checkpoint (same config; --steps may grow)."""
+    threads: int = 2
+    """torch CPU threads (results are deterministic for a fixed seed and thread count)."""
+    max_loss: float = 10.0
+    """A loss above this (or NaN) stops the run: the error units lie in [0, 1], so it has exploded."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def validate(self) -> None:
+        """One-line ValueErrors naming the flag (called by `run`, so tyro shows no error box)."""
+        positive = {"steps": self.steps, "batch": self.batch, "eval_every": self.eval_every,
+                    "threads": self.threads}
+        for name, value in positive.items():
+            if value < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
+        if self.window < 2:
+            raise ValueError(f"--window must be >= 2 (the first frame is never scored), got {self.window}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"--lr must be a positive number, got {self.lr}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"--val-fraction must be in (0, 1), got {self.val_fraction}")
+        if self.split not in ("episode", "variant"):
+            raise ValueError(f"--split must be episode or variant, got {self.split!r}")
+        if self.head not in ("", "residual", "direct"):
+            raise ValueError(f"--head must be residual or direct, got {self.head!r}")
+        if self.grad_clip < 0 or self.log_every < 0:
+            raise ValueError("--grad-clip and --log-every must be >= 0")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)
+                for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        values = {k: v for k, v in data.items() if k in known}
+        for key in ("data", "out"):
+            values[key] = Path(values[key])
+        values["val_variants"] = tuple(values.get("val_variants", ()))
+        return cls(**values)
+
+    def differences(self, other: TrainConfig) -> list[str]:
+        """Fields (other than the resumable ones) whose values differ, as 'name: a != b'."""
+        mine, theirs = self.to_dict(), other.to_dict()
+        return [f"{k}: {mine[k]!r} != {theirs.get(k)!r}" for k in mine
+                if k not in RESUMABLE_FIELDS and k not in ("data", "out") and mine[k] != theirs.get(k)]

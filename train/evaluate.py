@@ -1,0 +1,270 @@
+"""`linetracer-eval`: score trained predictors and copy-last-frame on held-out episodes.
+
+For every model: next-frame MSE and the paper's RMS (Eq 11), soft (probabilities) and binarised at
+0.5; the same MSE restricted to junction frames (where only the action tells which way the image will
+move) and to frames that change; and the MSE of k-step open-loop rollouts (predictions fed back, true
+actions given) for k = 1..horizon. Every number carries the dataset and checkpoint it came from.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+
+from collect import open_dataset
+from collect.dataset import Dataset
+from model import ModelConfig, build_model
+from train.checkpoint import load_checkpoint
+from train.trainer import frames_to_tensor
+
+log = logging.getLogger(__name__)
+
+IMAGE_KEY = "observation.image"
+ACTION_KEY = "action"
+JUNCTION_KEY = "label.junction"
+# The comparisons the project's goals are stated in (issue 6): (numerator, denominator, metric, goal).
+GOALS = (
+    ("mtafa", "copy_last", "mse_soft", 0.4),
+    ("mtafa", "lstm", "mse_soft", 0.8),
+    ("mtafa", "prednet", "junction_mse_soft", 0.7),
+)
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Evaluate a checkpoint (and baselines) on held-out episodes of a dataset."""
+
+    checkpoint: Path
+    """The checkpoint to evaluate (RUN_DIR or RUN_DIR/checkpoint.pt); its held-out split is used."""
+    data: Path
+    """Dataset to evaluate on."""
+    out: Path
+    """JSON output file; a markdown table is written next to it (same name, .md)."""
+    baselines: tuple[Path, ...] = ()
+    """More checkpoints to score the same way (e.g. lstm, lstm_action, prednet runs)."""
+    episodes: str = "val"
+    """val: the checkpoint's held-out episodes (needs the dataset it was trained on); all: every episode."""
+    horizon: int = 25
+    """Longest open-loop rollout, in steps (25 = 0.5 s)."""
+    rollout_every: int = 25
+    """Steps between rollout starts within an episode."""
+    threads: int = 2
+    """torch CPU threads."""
+
+
+@dataclass
+class _Sums:
+    """Running sums of squared error and counts, soft and binarised."""
+
+    sq: np.ndarray  # (2,) soft, binary
+    n: int = 0
+
+    @classmethod
+    def zero(cls) -> _Sums:
+        return cls(np.zeros(2))
+
+    def add(self, soft_sq: np.ndarray, binary_sq: np.ndarray, mask: np.ndarray | None = None) -> None:
+        if mask is not None:
+            soft_sq, binary_sq = soft_sq[mask], binary_sq[mask]
+        self.sq += (float(soft_sq.sum()), float(binary_sq.sum()))
+        self.n += int(soft_sq.size)
+
+    def mse(self) -> tuple[float, float]:
+        return (float(self.sq[0] / self.n), float(self.sq[1] / self.n)) if self.n else (float("nan"),) * 2
+
+
+def load_model(path: Path) -> tuple[torch.nn.Module, dict]:
+    """A model from a checkpoint, in eval mode, with the checkpoint payload."""
+    ckpt = load_checkpoint(path)
+    model = build_model(ckpt["model_name"], ModelConfig.from_dict(ckpt["model_config"]))
+    model.load_state_dict(ckpt["model_state"])
+    model.eval()
+    return model, ckpt
+
+
+@torch.no_grad()
+def rollout_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, horizon: int,
+                   every: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """Squared-error sums per horizon (soft, binary feedback) over rollouts of one episode.
+
+    frames (T, 1, H, W), actions (T, A). At start k the model has seen frames 0..k-1 and predicts frame
+    k (horizon 1); each further step feeds its own prediction back as the frame, with the true action.
+    """
+    steps = frames.shape[0]
+    sums = np.zeros((2, horizon))
+    starts = 0
+    state = model.init_state(1)
+    prediction = state_prediction = None
+    for k in range(steps):
+        if k >= 1 and k % every == 0 and k + horizon <= steps:
+            starts += 1
+            for mode in (0, 1):
+                s, p = state, state_prediction
+                for h in range(horizon):
+                    sums[mode, h] += float(((p[0] - frames[k + h]) ** 2).sum())
+                    fed = p if mode == 0 else (p > 0.5).to(p.dtype)
+                    p, s, _ = model.step(fed, actions[k + h][None], s)
+        prediction, state, _ = model.step(frames[k][None], actions[k][None], state)
+        state_prediction = prediction
+    return sums[0], sums[1], starts
+
+
+@torch.no_grad()
+def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[int], horizon: int,
+                   every: int) -> dict:
+    """Every metric of one model over `episode_ids`."""
+    everything, junction, changed = _Sums.zero(), _Sums.zero(), _Sums.zero()
+    per_variant: dict[str, _Sums] = {}
+    rms = []
+    roll_soft, roll_binary, roll_starts = np.zeros(horizon), np.zeros(horizon), 0
+    pixels = int(np.prod(dataset.data[IMAGE_KEY].shape[1:]))
+    t0 = time.perf_counter()
+    for e in episode_ids:
+        ep = dataset.episode(int(e))
+        frames = frames_to_tensor(ep[IMAGE_KEY][None])  # (1, T, 1, H, W)
+        actions = torch.from_numpy(np.ascontiguousarray(ep[ACTION_KEY], dtype=np.float32))  # (T, A)
+        predictions = model(frames, actions[None]).predictions  # (1, T, 1, H, W)
+        truth = frames[0, 1:, 0].numpy()  # (T-1, H, W) scored frames
+        soft = predictions[0, 1:, 0].numpy()
+        soft_sq = (soft - truth) ** 2
+        binary_sq = ((soft > 0.5).astype(np.float32) - truth) ** 2
+        everything.add(soft_sq, binary_sq)
+        per_variant.setdefault(dataset.episode_variants[int(e)], _Sums.zero()).add(soft_sq, binary_sq)
+        at_junction = ep[JUNCTION_KEY][1:] >= 0 if JUNCTION_KEY in ep else np.zeros(len(truth), bool)
+        junction.add(soft_sq, binary_sq, at_junction)
+        moved = (ep[IMAGE_KEY][1:] != ep[IMAGE_KEY][:-1]).any(axis=(1, 2))
+        changed.add(soft_sq, binary_sq, moved)
+        # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
+        rms.append((np.sqrt(soft_sq.sum()) / len(truth), np.sqrt(binary_sq.sum()) / len(truth)))
+        s, b, n = rollout_errors(model, frames[0], actions, horizon, every)
+        roll_soft += s
+        roll_binary += b
+        roll_starts += n
+    seconds = time.perf_counter() - t0
+    denom = max(roll_starts, 1) * pixels
+    mse, jmse, cmse = everything.mse(), junction.mse(), changed.mse()
+    rms_arr = np.array(rms)
+    return {
+        "mse_soft": mse[0], "mse_binary": mse[1],
+        "rms_eq11_soft": float(rms_arr[:, 0].mean()), "rms_eq11_binary": float(rms_arr[:, 1].mean()),
+        "junction_mse_soft": jmse[0], "junction_mse_binary": jmse[1],
+        "changed_mse_soft": cmse[0], "changed_mse_binary": cmse[1],
+        "per_variant_mse_soft": {k: v.mse()[0] for k, v in sorted(per_variant.items())},
+        "rollout_mse_soft": (roll_soft / denom).tolist(), "rollout_mse_binary": (roll_binary / denom).tolist(),
+        "frames": {"scored": everything.n // pixels, "junction": junction.n // pixels, "changed": changed.n // pixels,
+                   "rollout_starts": roll_starts},
+        "seconds": round(seconds, 2),
+    }
+
+
+def _label(name: str, taken: dict) -> str:
+    label, k = name, 2
+    while label in taken:
+        label, k = f"{name}#{k}", k + 1
+    return label
+
+
+def markdown_table(report: dict) -> str:
+    h = report["horizon"]
+    lines = [
+        f"Held-out episodes {report['episodes']} of `{report['dataset']['path']}` "
+        f"(fingerprint `{report['dataset']['fingerprint'][:12]}`), {report['frames_scored']} scored frames.",
+        "",
+        f"| model | checkpoint | MSE | MSE (binary) | RMS Eq 11 | junction MSE | changed-frame MSE | rollout MSE k=1 / 5 / 10 / {h} |",
+        "|---|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for label, m in report["models"].items():
+        r = m["rollout_mse_soft"]
+        ks = [r[0], r[min(4, h - 1)], r[min(9, h - 1)], r[h - 1]]
+        lines.append(
+            f"| {label} | `{m['checkpoint']}` (step {m['checkpoint_step']}) | {m['mse_soft']:.5f} | {m['mse_binary']:.5f} | "
+            f"{m['rms_eq11_soft']:.5f} | {m['junction_mse_soft']:.5f} | {m['changed_mse_soft']:.5f} | "
+            + " / ".join(f"{v:.4f}" for v in ks) + " |"
+        )
+    if report["goals"]:
+        lines += ["", "| goal | ratio | target | met |", "|---|---:|---:|---|"]
+        for g in report["goals"]:
+            lines.append(f"| {g['metric']} {g['model']} / {g['baseline']} | {g['ratio']:.3f} | <= {g['target']} | "
+                         f"{'yes' if g['met'] else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def run(cfg: EvalConfig) -> dict:
+    if cfg.episodes not in ("val", "all"):
+        raise ValueError(f"--episodes must be val or all, got {cfg.episodes!r}")
+    if cfg.horizon < 1 or cfg.rollout_every < 1:
+        raise ValueError("--horizon and --rollout-every must be >= 1")
+    torch.set_num_threads(cfg.threads)
+    dataset = open_dataset(cfg.data)
+    main_model, main_ckpt = load_model(cfg.checkpoint)
+    image_shape = list(dataset.data[IMAGE_KEY].shape[1:])
+    if list(main_model.config.image_shape) != image_shape:
+        raise ValueError(f"{cfg.checkpoint}: model frames {list(main_model.config.image_shape)} != dataset frames {image_shape}")
+    if cfg.episodes == "val":
+        if main_ckpt["dataset"]["fingerprint"] != dataset.fingerprint():
+            raise ValueError(f"{cfg.checkpoint}: trained on another dataset than {cfg.data}; its held-out split "
+                             "does not apply (use --episodes all on a dataset it never saw)")
+        episode_ids = [int(e) for e in main_ckpt["split"]["val"]]
+        if not episode_ids:
+            raise ValueError(f"{cfg.checkpoint}: the run held out no episodes (use --episodes all on another dataset)")
+    else:
+        episode_ids = list(range(dataset.num_episodes))
+    entries = [(cfg.checkpoint, main_model, main_ckpt)]
+    for path in cfg.baselines:
+        model, ckpt = load_model(path)
+        if list(model.config.image_shape) != image_shape:
+            raise ValueError(f"{path}: model frames {list(model.config.image_shape)} != dataset frames {image_shape}")
+        entries.append((path, model, ckpt))
+    models: dict[str, dict] = {}
+    if not any(ckpt["model_name"] == "copy_last" for _, _, ckpt in entries):
+        copy_last = build_model("copy_last", main_model.config)
+        models["copy_last"] = {"checkpoint": "(none: no parameters)", "checkpoint_step": 0, "model": "copy_last",
+                               **evaluate_model(copy_last, dataset, episode_ids, cfg.horizon, cfg.rollout_every)}
+    for path, model, ckpt in entries:
+        label = _label(ckpt["model_name"] + ("" if model.config.head == "residual" else f"[{model.config.head}]"), models)
+        log.info("evaluating %s (%s)", label, path)
+        models[label] = {"checkpoint": str(path), "checkpoint_step": int(ckpt["step"]), "model": ckpt["model_name"],
+                         "model_config": ckpt["model_config"], "trained_on": ckpt["dataset"]["fingerprint"],
+                         **evaluate_model(model, dataset, episode_ids, cfg.horizon, cfg.rollout_every)}
+    goals = []
+    for num, den, metric, target in GOALS:
+        if num in models and den in models:
+            ratio = models[num][metric] / models[den][metric]
+            goals.append({"model": num, "baseline": den, "metric": metric, "ratio": ratio, "target": target,
+                          "met": bool(ratio <= target)})
+    first = next(iter(models.values()))
+    report = {
+        "dataset": {"path": str(cfg.data), "fingerprint": dataset.fingerprint()},
+        "episodes": episode_ids, "horizon": cfg.horizon, "frames_scored": first["frames"]["scored"],
+        "models": models, "goals": goals,
+    }
+    out = Path(cfg.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    out.with_suffix(".md").write_text(markdown_table(report))
+    return report
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = tyro.cli(EvalConfig, args=argv, description=EvalConfig.__doc__)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        report = run(cfg)
+    except ValueError as err:
+        print(f"linetracer-eval: {err}", file=sys.stderr)
+        return 2
+    print(markdown_table(report), end="")
+    print(f"wrote {cfg.out} and {Path(cfg.out).with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

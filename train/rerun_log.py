@@ -1,0 +1,117 @@
+"""What training sends to Rerun: torch in, numpy out to `viz.training_view`.
+
+The run writes `RUN_DIR/train.rrd` by default (a resumed run writes `train.resume-STEP.rrd` with the
+same recording id, so the viewer joins the parts). At `--log-every` steps, one fixed validation window
+is stepped through the model with its internals: every unit's R^d_l, the image it generates, the
+attention, and the step-to-step change of each layer's mixed representation R_l.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from train.config import TrainConfig
+from viz.sink import open_recording, read_sidecar, sidecar_path
+from viz.training_view import TrainingLogger as _VizLogger
+from viz.training_view import training_blueprint
+
+APPLICATION_ID = "linetracer-train"
+
+
+@torch.no_grad()
+def sequence_internals(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> dict:
+    """Step one window (1, T, 1, H, W) through `model` and collect its internals as numpy.
+
+    predictions[t] predicts frames[t] (the step API's output at t - 1), as in the sequence API.
+    """
+    steps = frames.shape[1]
+    state = model.init_state(1)
+    predictions = [state_prediction(model, state, frames)]
+    per_layer: dict[str, list[list[np.ndarray]]] = {"attention": [], "unit_outputs": [], "unit_images": [], "mixed": []}
+    for t in range(steps):
+        prediction, state, internals = model.step(frames[:, t], actions[:, t], state, return_internals=True)
+        if t + 1 < steps:
+            predictions.append(prediction[0].numpy())
+        if internals is None or not internals.attention:
+            continue
+        for key in per_layer:
+            values = getattr(internals, key)
+            if not per_layer[key]:
+                per_layer[key] = [[] for _ in values]
+            for layer, value in enumerate(values):
+                per_layer[key][layer].append(value[0].numpy())
+    out = {"predictions": np.stack(predictions)}  # (T, 1, H, W)
+    if per_layer["attention"]:
+        # Internals of step t describe the state that predicts frame t + 1: shift by one so index t
+        # lines up with frames[t]; t = 0 (the empty initial state) repeats the first entry.
+        for key, layers in per_layer.items():
+            out[key] = [np.stack([values[0]] + values[:-1]) for values in layers]  # (T, ...)
+        out["representation_change"] = [
+            np.concatenate([[np.nan], np.abs(np.diff(m, axis=0)).mean(axis=tuple(range(1, m.ndim)))])
+            for m in out["mixed"]
+        ]
+    return out
+
+
+def state_prediction(model: torch.nn.Module, state, frames: torch.Tensor) -> np.ndarray:
+    """The initial state's prediction of frame 0 (zeros when a model keeps none)."""
+    prediction = getattr(state, "prediction", None)
+    if prediction is None:
+        return np.zeros(frames.shape[2:], dtype=np.float32)
+    return prediction[0].numpy()
+
+
+class TrainingLogger:
+    """Training's Rerun recording; a no-op with `--rerun none`."""
+
+    def __init__(self, sink, viz_logger: _VizLogger | None, layered: bool) -> None:
+        self.sink = sink
+        self.viz = viz_logger
+        self.layered = layered
+
+    @classmethod
+    def open(cls, cfg: TrainConfig, run_dir: Path, model: torch.nn.Module, resumed_at: int | None) -> TrainingLogger:
+        if cfg.rerun.strip() == "none":
+            return cls(None, None, False)
+        layered = hasattr(model.config, "num_units") and model.name in ("mtafa", "prednet")
+        num_layers = model.config.num_layers if layered else 1
+        num_units = model.config.num_units if layered else 1
+        path = run_dir / "train.rrd"
+        recording_id = None
+        if resumed_at is not None and path.exists():
+            if sidecar_path(path).exists():
+                recording_id = read_sidecar(path).get("recording_id")
+            path = run_dir / f"train.resume-{resumed_at}.rrd"
+        sink = open_recording(APPLICATION_ID, cfg.rerun, path, training_blueprint(num_layers, num_units),
+                              recording_id=recording_id)
+        return cls(sink, _VizLogger(sink.stream, num_layers, num_units), layered)
+
+    def log_train(self, step: int, loss: float, layer_errors: list[float]) -> None:
+        if self.viz is not None:
+            self.viz.log_train_loss(step, loss, layer_errors if self.layered else layer_errors[:1])
+
+    def log_validation(self, step: int, loss: float, layer_errors: list[float]) -> None:
+        if self.viz is not None:
+            self.viz.log_validation_loss(step, loss, layer_errors if self.layered else layer_errors[:1])
+
+    def log_sequence(self, step: int, model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> None:
+        if self.viz is None or not self.layered:
+            return
+        was_training = model.training
+        model.eval()
+        internals = sequence_internals(model, frames, actions)
+        model.train(was_training)
+        self.viz.log_validation_sequence(
+            step, frames[0, :, 0].numpy(), internals["predictions"][:, 0], actions[0].numpy(),
+            internals["attention"], internals["unit_outputs"], internals["unit_images"],
+            internals["representation_change"],
+        )
+
+    def close(self) -> None:
+        if self.viz is not None:
+            self.viz.close()
+        if self.sink is not None:
+            self.sink.close()
