@@ -1,0 +1,298 @@
+"""`linetracer-bench live [perf|delay|all]`: the closed loop with the predictor online.
+
+perf (the default) = loop + memory:
+  (a) loop: control steps/s on one thread: env + controller + copy_last (the loop without a real model), + the
+      model online (eager and TorchScript-traced step), + Rerun logging of every step to a file; the logged
+      rate as a fraction of the unlogged one, and the model's per-step latency (median, p99).
+      Goals: >= 1,000 steps/s with the model online (20x real time); logging keeps >= 70% of that.
+  (b) memory: RSS sampled every 1,000 steps of one long run (no logging, then with logging), and its slope
+      by least squares over the second half (`--memory-steps 100000` for the full check).
+delay: every built-in track x sensor delay K in {0, 2, 5, 10, 15, 20} x {delayed, compensated}: mean cross-track
+  error and line losses per lap, and the fraction of the delay's cost that compensation recovers,
+  (delayed - compensated) / (delayed - undelayed). Goal: >= 0.5.
+
+    linetracer-bench live --checkpoint runs/mtafa
+    linetracer-bench live delay --checkpoint runs/mtafa --laps 1
+
+The model is --checkpoint, else the shipped one, else a quick one trained here on a fresh small dataset
+(the output says so; its figures are then only a smoke test).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from envs import ControllerPolicy, LineTracerEnv
+from live.cli import footprint_car
+from live.loop import drive
+from live.config import LiveError
+from live.models import load_checkpoint_model, shipped_checkpoint
+from live.online import OnlineModel
+from model import ModelConfig, build_model
+from robot import TRACK_NAMES, ControllerConfig
+from viz import LiveLogger, live_blueprint, open_recording
+
+# The issue asks for K <= 10; with the project's controller (a camera look-ahead of 12-20 cm) a delay only
+# starts to cost tracking at about K = 15 (0.3 s), so 15 and 20 are measured too.
+DELAYS = (0, 2, 5, 10, 15, 20)
+GOAL_STEPS_PER_S = 1000
+GOAL_LOGGED_FRACTION = 0.7
+GOAL_RECOVERED = 0.5
+
+
+def _rss_mib() -> float:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def _quick_checkpoint(workdir: Path) -> Path:
+    """Collect a small dataset and train mtafa briefly on it (a smoke-test model, not a good one)."""
+    from collect import CollectConfig
+    from collect import run as collect
+    from train.config import TrainConfig
+    from train.trainer import run as train
+
+    data = workdir / "quick.zarr"
+    collect(CollectConfig(out=str(data), variants="base,junction", episodes=2, steps=400, seed=0, progress=False))
+    result = train(TrainConfig(data=data, out=workdir / "quick-run", steps=150, batch=8, window=10, eval_every=150,
+                               log_every=0, rerun="none", progress=False, threads=1))
+    return result.checkpoint
+
+
+def _checkpoint(arg: str | None, workdir: Path) -> tuple[Path, str]:
+    if arg:
+        return Path(arg), "given"
+    try:
+        return shipped_checkpoint(), "shipped"
+    except LiveError:
+        print("no --checkpoint and no shipped model: training a quick one (150 steps on 2x2x400 frames); "
+              "its figures are a smoke test only")
+        return _quick_checkpoint(workdir), "trained here (quick)"
+
+
+def _env(track: str = "base", timeout_s: float = 1.0) -> LineTracerEnv:
+    return LineTracerEnv(track=track, track_seed=0, lost_line_timeout_s=timeout_s,
+                         controller_config=ControllerConfig().without_noise())
+
+
+def _best_rate(run, repeats: int) -> tuple[float, float, dict]:
+    """Best-of-`repeats` steps per wall second (the least disturbed run on a shared machine) and per CPU second
+    of the process (all its threads; what a core of its own would give), and the best run's metrics (taken at
+    once: the predictor's scores and latencies restart with the next run). Both times include the run's
+    set-up and, with logging, the final flush."""
+    best, best_cpu, best_metrics = 0.0, 0.0, {}
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.process_time()
+        result = run()
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+        best_cpu = max(best_cpu, result.steps / cpu)
+        if result.steps / wall > best:
+            best, best_metrics = result.steps / wall, result.metrics()
+    return best, best_cpu, best_metrics
+
+
+def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> None:
+    env = _env()
+    policy = ControllerPolicy(env)
+    copy_last = OnlineModel(build_model("copy_last", ModelConfig(image_shape=tuple(model.config.image_shape))),
+                            "copy_last")
+    eager = OnlineModel(model, "eager", jit=False)
+    traced = OnlineModel(model, "traced", jit=True)
+    fast = traced if traced.traced else eager
+    num_layers, num_units = max(fast.num_layers, 1), max(fast.num_units, 1)
+    env.reset(seed=0)
+    foot, track = footprint_car(env), env.unwrapped.track
+
+    def plain(predictor):
+        return lambda: drive(env, policy, predictor, steps=steps)
+
+    def logged():
+        sink = open_recording("linetracer-bench-live", "file", workdir / "bench.rrd",
+                              live_blueprint(num_layers, num_units))
+        logger = LiveLogger(sink.stream, num_layers=num_layers, num_units=num_units, footprint_car=foot,
+                            track_lines=[line.vertices_m for line in track.lines], line_width_m=track.width_m)
+        try:
+            return drive(env, policy, fast, steps=steps, logger=logger)
+        finally:  # the final flush and the file's footer are part of logging's cost
+            logger.close()
+            sink.close()
+
+    rows = [("env + controller + copy_last (no real model)", *_best_rate(plain(copy_last), repeats)),
+            ("+ model online, eager step", *_best_rate(plain(eager), repeats)),
+            ("+ model online, traced step", *_best_rate(plain(fast), repeats)),
+            ("+ model online + Rerun file logging every step", *_best_rate(logged, repeats))]
+    print(f"(a) closed loop on track base, {steps} steps x {repeats} runs (best), torch threads "
+          f"{torch.get_num_threads()}, model {model.name}\n")
+    print(f"load average at the start: {' / '.join(f'{v:.1f}' for v in os.getloadavg())} on {os.cpu_count()} CPUs\n")
+    print("| loop | steps/s (wall) | steps per CPU-s | x real time (wall) | model step median ms | p99 ms |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for name, rate, cpu_rate, metrics in rows:
+        lat = metrics["model_latency_ms"]
+        print(f"| {name} | {rate:,.0f} | {cpu_rate:,.0f} | {rate * 0.02:.1f} | {lat['median_ms']:.3f} | "
+              f"{lat['p99_ms']:.3f} |")
+    for i, clock in ((1, "wall"), (2, "CPU")):
+        online, logged_rate = rows[2][i], rows[3][i]
+        fraction = logged_rate / online
+        print(f"\n{clock}: model online {online:,.0f} steps/s (goal >= {GOAL_STEPS_PER_S:,}: "
+              f"{'met' if online >= GOAL_STEPS_PER_S else 'NOT met'}); with logging {fraction:.1%} of it "
+              f"(goal >= {GOAL_LOGGED_FRACTION:.0%}: {'met' if fraction >= GOAL_LOGGED_FRACTION else 'NOT met'}); "
+              f"traced step {rows[2][i] / rows[1][i]:.2f}x the eager loop")
+    if not traced.traced:
+        print("(tracing failed: the traced rows step eagerly)")
+    env.close()
+
+
+def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
+    fast = OnlineModel(model, model.name)
+    num_layers, num_units = max(fast.num_layers, 1), max(fast.num_units, 1)
+    print(f"(b) memory over {memory_steps:,} steps (RSS sampled every 1,000 steps; slope over the second half)\n")
+    print("| run | RSS at 1k steps MiB | RSS at the end MiB | slope MiB per 100k steps | steps |")
+    print("|---|---:|---:|---:|---:|")
+    for label, with_logging in (("model online, no logging", False), ("model online + Rerun file logging", True)):
+        samples: list[tuple[int, float]] = []
+
+        def sample(k: int) -> None:
+            if (k + 1) % 1000 == 0:
+                samples.append((k + 1, _rss_mib()))
+
+        long_env = _env(timeout_s=math.inf)
+        long_policy = ControllerPolicy(long_env)
+        long_env.reset(seed=0)
+        foot, track = footprint_car(long_env), long_env.unwrapped.track
+        sink = logger = None
+        if with_logging:
+            sink = open_recording("linetracer-bench-live", "file", workdir / "memory.rrd",
+                                  live_blueprint(num_layers, num_units))
+            logger = LiveLogger(sink.stream, num_layers=num_layers, num_units=num_units, footprint_car=foot,
+                                track_lines=[line.vertices_m for line in track.lines], line_width_m=track.width_m)
+        try:
+            result = drive(long_env, long_policy, fast, steps=memory_steps, logger=logger, on_step=sample)
+        finally:
+            if logger is not None:
+                logger.close()
+                sink.close()
+            long_env.close()
+        half = samples[len(samples) // 2:]
+        slope = math.nan
+        if len(half) >= 2:
+            x = np.array([s for s, _ in half], dtype=np.float64)
+            y = np.array([r for _, r in half])
+            slope = float(np.polyfit(x, y, 1)[0]) * 100_000
+        first, end = (samples[0][1], samples[-1][1]) if samples else (math.nan, _rss_mib())
+        print(f"| {label} | {first:.1f} | {end:.1f} | {slope:+.2f} | {result.steps:,} |")
+
+
+def _delay(model: torch.nn.Module, tracks: list[str], delays: list[int], laps: int, max_steps: int,
+           feed: str) -> None:
+    predictor = OnlineModel(model, model.name)
+    print(f"(c) sensor delay on {', '.join(tracks)}: {laps} lap(s) per run (at most {max_steps} steps), "
+          f"controller without exploration noise, rollout feeds {feed} predictions\n")
+    print("| track | K | mode | cross-track mean cm | line losses per lap | laps driven | ended early | "
+          "delayed-frame MSE vs current | policy-frame MSE vs current |")
+    print("|---|---:|---|---:|---:|---:|---|---:|---:|")
+    table: dict[tuple[str, int, str], dict] = {}
+    for track in tracks:
+        env = _env(track)
+        policy = ControllerPolicy(env)
+        for k in delays:
+            for mode in (("undelayed",) if k == 0 else ("delayed", "compensated")):
+                result = drive(env, policy, predictor, steps=max_steps, laps=laps, sensor_delay=k,
+                               compensate=mode == "compensated", rollout_feed=feed)
+                m = result.metrics()
+                delayed_mse = m["delayed_frame_vs_current"]["mse_binary"] if k else 0.0
+                # Binarised, as the policy sees it: in the same run as the delayed frame's column.
+                policy_mse = m["compensated_vs_current"]["mse_binary"] if mode == "compensated" else delayed_mse
+                row = {"cross_cm": m["cross_track_mean_m"] * 100, "losses": m["line_losses_per_lap"],
+                       "laps": m["laps_driven"], "terminated": m["terminated"]}
+                table[(track, k, mode)] = row
+                print(f"| {track} | {k} | {mode} | {row['cross_cm']:.3f} | {row['losses']:.2f} | {row['laps']:.2f} | "
+                      f"{'yes' if row['terminated'] else 'no'} | {delayed_mse:.4f} | {policy_mse:.4f} |")
+        env.close()
+    print("\nRecovered fraction of the delay's cost, (delayed - compensated) / (delayed - undelayed); "
+          "n/a where the delay costs < 0.01 cm or < 0.05 losses per lap\n")
+    print("| K | cross-track, per track | mean | line losses/lap, per track | mean |")
+    print("|---:|---|---:|---|---:|")
+    everything: dict[str, list[float]] = {"cross_cm": [], "losses": []}
+    for k in delays:
+        if k == 0:
+            continue
+        cells = {"cross_cm": [], "losses": []}
+        for track in tracks:
+            base, delayed = table[(track, 0, "undelayed")], table[(track, k, "delayed")]
+            comp = table[(track, k, "compensated")]
+            for key, floor in (("cross_cm", 0.01), ("losses", 0.05)):
+                cost = delayed[key] - base[key]
+                cells[key].append((delayed[key] - comp[key]) / cost if cost >= floor else math.nan)
+
+        def fmt(values):
+            return ", ".join("n/a" if math.isnan(v) else f"{v:.2f}" for v in values)
+
+        def mean(values):
+            finite = [v for v in values if not math.isnan(v)]
+            return f"{statistics.fmean(finite):.2f}" if finite else "n/a"
+
+        print(f"| {k} | {fmt(cells['cross_cm'])} | {mean(cells['cross_cm'])} | {fmt(cells['losses'])} | "
+              f"{mean(cells['losses'])} |")
+        for key in everything:
+            everything[key] += cells[key]
+    recovered = [v for values in everything.values() for v in values if not math.isnan(v)]
+    verdict = ("no delay cost anything to recover" if not recovered else
+               f"mean over every (track, K, measure) where the delay costs: {statistics.fmean(recovered):.2f}, "
+               f"lowest {min(recovered):.2f}: {'met' if statistics.fmean(recovered) >= GOAL_RECOVERED else 'NOT met'}")
+    print(f"\ngoal: compensation recovers >= {GOAL_RECOVERED:.0%} of the tracking quality the delay costs; {verdict}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="linetracer-bench live", description=__doc__.splitlines()[0])
+    parser.add_argument("what", nargs="?", default="perf", choices=("perf", "loop", "memory", "delay", "all"),
+                        help="perf = loop + memory (the default); all = perf + delay")
+    parser.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped, else a quick one)")
+    parser.add_argument("--steps", type=int, default=3000, help="(a) control steps per timed run")
+    parser.add_argument("--repeats", type=int, default=3, help="(a) timed runs per row (best is kept)")
+    parser.add_argument("--memory-steps", type=int, default=20000,
+                        help="(b) steps of the long run (100000 for the full check)")
+    parser.add_argument("--tracks", default=",".join(TRACK_NAMES), help="(c) comma-separated tracks")
+    parser.add_argument("--delays", default=",".join(map(str, DELAYS)),
+                        help="(c) comma-separated K (0, the reference, is always run)")
+    parser.add_argument("--laps", type=int, default=1, help="(c) laps per run")
+    parser.add_argument("--max-steps", type=int, default=4000, help="(c) most steps per run")
+    parser.add_argument("--rollout-feed", default="binary", choices=("binary", "soft"))
+    args = parser.parse_args(argv)
+    tracks = [t.strip() for t in args.tracks.split(",") if t.strip()]
+    delays = sorted({int(k) for k in args.delays.split(",")} | {0})
+    if any(t not in TRACK_NAMES for t in tracks) or min(delays) < 0 or args.steps < 1 or args.memory_steps < 1000:
+        parser.error(f"--tracks from {', '.join(TRACK_NAMES)}; --delays >= 0; --steps >= 1; --memory-steps >= 1000")
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    torch.set_num_threads(1)
+    with tempfile.TemporaryDirectory(prefix="linetracer-bench-live-") as tmp:
+        workdir = Path(tmp)
+        path, origin = _checkpoint(args.checkpoint, workdir)
+        model, ckpt = load_checkpoint_model(path)
+        print(f"model: {ckpt['model_name']} from {path} ({origin}, step {ckpt['step']})\n")
+        parts = {"perf": ("loop", "memory"), "all": ("loop", "memory", "delay")}.get(args.what, (args.what,))
+        for i, part in enumerate(parts):
+            if i:
+                print()
+            if part == "loop":
+                _loop(model, args.steps, args.repeats, workdir)
+            elif part == "memory":
+                _memory(model, args.memory_steps, workdir)
+            else:
+                _delay(model, tracks, delays, args.laps, args.max_steps, args.rollout_feed)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

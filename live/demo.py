@@ -1,0 +1,156 @@
+"""`linetracer-demo`: the whole pipeline on embedded defaults, in a few minutes on 2 CPU cores.
+
+1. collect a small dataset over base, its three variants and the junction track;
+2. train MT-AFA-PredNet (residual head, and the paper's direct head for comparison) and the baselines
+   (PredNet without action, LSTM, LSTM with action) briefly;
+3. evaluate them on the held-out episodes against copy-last-frame;
+4. run the closed loop on the junction track with MT-AFA-PredNet predicting online;
+then print the table and where the Rerun files are. Every step is the project's own command code, so
+what the demo does a user can do step by step (the commands are printed).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from live.cli import run as run_live
+from live.config import LiveConfig
+from train.config import TrainConfig
+from train.evaluate import EvalConfig, markdown_table
+from train.evaluate import run as evaluate
+from train.trainer import run as train
+
+PROG = "linetracer-demo"
+DEMO_VARIANTS = "base,variant1,variant2,variant3,junction"
+# (run directory, --model, --head): what the demo trains, MT-AFA-PredNet first.
+DEMO_RUNS = (
+    ("mtafa", "mtafa", ""),
+    ("mtafa_direct", "mtafa", "direct"),
+    ("prednet", "prednet", ""),
+    ("lstm", "lstm", ""),
+    ("lstm_action", "lstm_action", ""),
+)
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Collect, train, evaluate and drive with the model online, on small embedded defaults."""
+
+    out: Path = Path("runs/demo")
+    """Everything lands here: data.zarr, one run directory per model, eval.json/.md, live/."""
+    episodes: int = 4
+    """Episodes per variant (five variants)."""
+    steps: int = 750
+    """Control steps per episode (15 s)."""
+    train_steps: int = 500
+    """Optimizer steps per model."""
+    live_steps: int = 1500
+    """Closed-loop steps on the junction track (30 s of driving)."""
+    seed: int = 0
+    """Seed of everything."""
+    workers: int = 2
+    """Collection worker processes."""
+    progress: bool = True
+    """Progress bars."""
+
+    def validate(self) -> None:
+        for name in ("episodes", "steps", "train_steps", "live_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        if self.episodes < 2:
+            raise ValueError(f"--episodes must be >= 2 so that every variant has a held-out episode, got {self.episodes}")
+
+
+def run(cfg: DemoConfig) -> dict:
+    cfg.validate()
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data.zarr"
+    timings: dict[str, float] = {}
+    commands: list[str] = []
+
+    t0 = time.perf_counter()
+    # The collector runs as its own command: live/ does not import collect/ (STYLE.md's layering), and
+    # this is exactly the command a user would type.
+    collect_args = ["--out", str(data), "--variants", DEMO_VARIANTS, "--episodes", str(cfg.episodes),
+                    "--steps", str(cfg.steps), "--seed", str(cfg.seed), "--workers", str(cfg.workers)]
+    if not cfg.progress:
+        collect_args.append("--no-progress")
+    done = subprocess.run([sys.executable, "-m", "collect.cli", *collect_args], capture_output=True, text=True)
+    if done.returncode != 0:
+        lines = [line for line in done.stderr.splitlines() if line.startswith("linetracer-collect")]
+        raise ValueError(lines[-1] if lines else f"linetracer-collect failed with exit status {done.returncode}")
+    commands.append("linetracer-collect " + " ".join(collect_args))
+    timings["collect_s"] = time.perf_counter() - t0
+
+    runs = {}
+    for name, model, head in DEMO_RUNS:
+        t0 = time.perf_counter()
+        run_dir = out / name
+        train_cfg = TrainConfig(data=data, out=run_dir, steps=cfg.train_steps, seed=cfg.seed, model=model,
+                                head=head, resume=(run_dir / "checkpoint.pt").exists(), progress=cfg.progress)
+        train(train_cfg)
+        runs[name] = run_dir
+        commands.append(f"linetracer-train --data {data} --out {run_dir} --steps {cfg.train_steps} "
+                        f"--seed {cfg.seed} --model {model}" + (f" --head {head}" if head else ""))
+        timings[f"train_{name}_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    eval_out = out / "eval.json"
+    report = evaluate(EvalConfig(checkpoint=runs["mtafa"], data=data, out=eval_out,
+                                 baselines=tuple(runs[n] for n, _, _ in DEMO_RUNS[1:])))
+    commands.append(f"linetracer-eval --checkpoint {runs['mtafa']} --data {data} --out {eval_out} --baselines "
+                    + " ".join(str(runs[n]) for n, _, _ in DEMO_RUNS[1:]))
+    timings["eval_s"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    live_dir = out / "live"
+    live = run_live(LiveConfig(out=live_dir, checkpoint=runs["mtafa"], track="junction", steps=cfg.live_steps,
+                               seed=cfg.seed, baselines=(runs["prednet"],), progress=cfg.progress))
+    commands.append(f"linetracer-run --checkpoint {runs['mtafa']} --track junction --steps {cfg.live_steps} "
+                    f"--out {live_dir} --baselines {runs['prednet']}")
+    timings["live_s"] = time.perf_counter() - t0
+
+    summary = {"eval": str(eval_out), "live": live, "timings_s": {k: round(v, 1) for k, v in timings.items()},
+               "commands": commands, "report": report,
+               "rerun_files": [str(runs[n] / "train.rrd") for n, _, _ in DEMO_RUNS] + [str(live_dir / "live.rrd")]}
+    (out / "demo.json").write_text(json.dumps({k: v for k, v in summary.items() if k != "report"}, indent=1))
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = tyro.cli(DemoConfig, args=argv, prog=PROG, description=DemoConfig.__doc__)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    t0 = time.perf_counter()
+    try:
+        summary = run(cfg)
+    except ValueError as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
+    print()
+    print(markdown_table(summary["report"]), end="")
+    live = summary["live"]
+    m = live["model"]
+    print(f"\nclosed loop on junction: {live['steps']} steps, {live['laps']} laps, online next-frame MSE "
+          f"{m['mse_soft']:.5f} vs copy-last {m['copy_last_mse']:.5f}, model step median "
+          f"{live['model_latency_ms']['median_ms']:.3f} ms")
+    print("\nRerun recordings (open with `rerun FILE`):")
+    for path in summary["rerun_files"]:
+        print(f"  rerun {path}")
+    print("\nthe same, step by step:")
+    for command in summary["commands"]:
+        print(f"  {command}")
+    print(f"\ndone in {time.perf_counter() - t0:.0f} s; timings in {Path(cfg.out) / 'demo.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,304 @@
+"""A predictor in the control loop: `OnlineModel` wraps `model.step` for numpy frames and commands (optionally
+traced with TorchScript), `FrameScore` scores predictions as their frames arrive, `LatencyHistogram` keeps
+per-step latencies in constant memory.
+
+Time alignment (`model.interface`): `step(i_k, u_k)` scores the stored prediction of frame k and returns
+the prediction of frame k + 1, so the prediction made at step k is scored at step k + 1 against i_{k+1},
+exactly the pair `model(frames, actions).predictions[:, k + 1]` scores offline.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+import warnings
+
+import numpy as np
+import torch
+from torch.utils import _pytree as pytree
+
+log = logging.getLogger(__name__)
+
+# A traced step must reproduce the eager one to this (max abs difference over outputs and state) on a few
+# random steps, or the eager step is used.
+TRACE_TOLERANCE = 1e-5
+TRACE_CHECK_STEPS = 5
+
+
+class _StepModule(torch.nn.Module):
+    """`model.step` over flat tensors (frame, action, *state leaves) -> (prediction, [attention (L, N)],
+    *leaves), the form `torch.jit.trace` takes. The state's structure is fixed at construction."""
+
+    def __init__(self, model: torch.nn.Module, spec: pytree.TreeSpec, attention_layers: int) -> None:
+        super().__init__()
+        self.model = model
+        self.spec = spec
+        self.attention_layers = attention_layers
+
+    def forward(self, frame: torch.Tensor, action: torch.Tensor, *leaves: torch.Tensor):
+        state = pytree.tree_unflatten(list(leaves), self.spec)
+        prediction, state, internals = self.model.step(frame, action, state,
+                                                       return_internals=self.attention_layers > 0)
+        # One (L, N) tensor: a single conversion to numpy per step instead of one per layer.
+        attention = (torch.cat(internals.attention, 0),) if self.attention_layers else ()
+        return (prediction, *attention, *pytree.tree_flatten(state)[0])
+
+
+class OnlineModel:
+    """One predictor stepped one frame at a time. `step(frame, command)` feeds i_k (H, W) uint8 and u_k (2,)
+    rad/s, scores the previous prediction (`score`), and keeps the prediction of i_{k+1} in `prediction`."""
+
+    def __init__(self, model: torch.nn.Module, label: str, jit: bool = True) -> None:
+        self.model = model.eval()
+        self.label = label
+        self.name = str(getattr(model, "name", label))
+        self.config = model.config
+        self.image_shape = tuple(model.config.image_shape)
+        self._input_shape = (1, 1, *self.image_shape)
+        self.score = FrameScore()
+        self.latency = LatencyHistogram()
+        with torch.no_grad():
+            probe = model.init_state(1)
+            _, _, internals = model.step(torch.zeros(1, 1, *self.image_shape), torch.zeros(1, 2), probe,
+                                         return_internals=True)
+        self.num_layers = len(internals.attention) if internals is not None else 0
+        self.num_units = int(internals.attention[0].shape[-1]) if self.num_layers else 0
+        self.has_representations = internals is not None and len(internals.unit_outputs) > 0
+        self._spec = pytree.tree_flatten(probe)[1]
+        self._plain = self._with_attention = None
+        self.traced = False
+        if jit and any(True for _ in model.parameters()):
+            self._plain = self._trace(0)
+            self._with_attention = self._trace(self.num_layers) if self.num_layers else self._plain
+            self.traced = self._plain is not None and self._with_attention is not None
+            if not self.traced:
+                self._plain = self._with_attention = None
+        self.reset()
+
+    # --- set-up ----------------------------------------------------------------------------------
+    def _trace(self, attention_layers: int):
+        """A frozen traced step, or None (with a warning) if tracing fails or disagrees with eager."""
+        module = _StepModule(self.model, self._spec, attention_layers).eval()
+        skip = 2 if attention_layers else 1  # outputs before the state leaves
+        gen = torch.Generator().manual_seed(0)
+        frames = (torch.rand(TRACE_CHECK_STEPS + 1, 1, 1, *self.image_shape, generator=gen) > 0.7).float()
+        actions = torch.randn(TRACE_CHECK_STEPS + 1, 1, 2, generator=gen) * 5
+        try:
+            # TorchScript is deprecated in favour of torch.compile, which needs a compiler toolchain and
+            # minutes of compile time on a small CPU; tracing takes a second and still works. Tracer warnings
+            # are what the comparison with eager steps below checks.
+            with torch.no_grad(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", DeprecationWarning)
+                warnings.simplefilter("ignore", torch.jit.TracerWarning)
+                leaves = pytree.tree_flatten(self.model.init_state(1))[0]
+                # Trace from a state that has seen a frame, so no all-zero shortcut is baked in.
+                leaves = list(module(frames[0], actions[0], *leaves)[skip:])
+                traced = torch.jit.freeze(torch.jit.trace(module, (frames[0], actions[0], *leaves),
+                                                          check_trace=False))
+                eager_leaves, traced_leaves = leaves, leaves
+                worst = 0.0
+                for t in range(1, TRACE_CHECK_STEPS + 1):
+                    eager_out = module(frames[t], actions[t], *eager_leaves)
+                    traced_out = traced(frames[t], actions[t], *traced_leaves)
+                    worst = max(worst, *(float((a - b).abs().max()) for a, b in zip(eager_out, traced_out)))
+                    eager_leaves = list(eager_out[skip:])
+                    traced_leaves = list(traced_out[skip:])
+        except Exception as err:  # tracing is an optimisation: any failure falls back to eager
+            log.warning("%s: TorchScript tracing failed (%s); stepping eagerly", self.label,
+                        str(err).splitlines()[0] if str(err) else type(err).__name__)
+            return None
+        if not worst <= TRACE_TOLERANCE:
+            log.warning("%s: traced step differs from eager by %.3g; stepping eagerly", self.label, worst)
+            return None
+        return traced
+
+    def reset(self) -> None:
+        """A new episode: the initial state, nothing predicted yet."""
+        with torch.no_grad():
+            state = self.model.init_state(1)
+        self._leaves = pytree.tree_flatten(state)[0]
+        self.prediction_tensor: torch.Tensor | None = None  # (1, C, H, W) of the next frame
+        self.prediction: np.ndarray | None = None  # (H, W) float32 view of it
+        self.score = FrameScore()
+        self.latency = LatencyHistogram()
+        self._last_frame: np.ndarray | None = None
+
+    # --- stepping --------------------------------------------------------------------------------
+    def step(self, frame: np.ndarray, command: torch.Tensor, attention: bool = False,
+             internals: bool = False) -> tuple[np.ndarray, list[np.ndarray] | None, list[np.ndarray] | None]:
+        """Score the stored prediction against `frame` (H, W) uint8, feed (frame, command (1, 2) float32) and
+        return the prediction of the next frame (H, W) float32, and, if asked, the attention per layer (N,)
+        and the representations per layer (N, C, h, w). Call under `torch.no_grad()`. `latency` times the
+        frame's way in, through the model, and the prediction's way out."""
+        self.score.add(frame, self.prediction, self._last_frame)
+        self._last_frame = frame
+        t0 = time.perf_counter()
+        # numpy's conversion and reshape cost a fraction of torch's on 96 values.
+        x = torch.from_numpy(frame.astype(np.float32).reshape(self._input_shape))  # (1, 1, H, W)
+        weights = reps = None
+        if internals or (attention and self._with_attention is None):
+            state = pytree.tree_unflatten(self._leaves, self._spec)
+            prediction, state, inside = self.model.step(x, command, state, return_internals=True)
+            self._leaves = pytree.tree_flatten(state)[0]
+            if inside is not None and inside.attention:
+                weights = [a[0].numpy() for a in inside.attention]  # (N,) per layer
+            if internals and inside is not None and inside.unit_outputs:
+                reps = [u[0].numpy() for u in inside.unit_outputs]  # (N, C, h, w) per layer
+        elif self._plain is None:
+            state = pytree.tree_unflatten(self._leaves, self._spec)
+            prediction, state, _ = self.model.step(x, command, state)
+            self._leaves = pytree.tree_flatten(state)[0]
+        else:
+            if attention and self.num_layers:
+                out = self._with_attention(x, command, *self._leaves)
+                weights = list(out[1].numpy())  # (N,) per layer, views of one (L, N) array
+                self._leaves = list(out[2:])
+            else:
+                out = self._plain(x, command, *self._leaves)
+                self._leaves = list(out[1:])
+            prediction = out[0]
+        self.prediction_tensor = prediction
+        self.prediction = prediction.numpy().reshape(self.image_shape)  # (H, W), a view
+        self.latency.add(time.perf_counter() - t0)
+        return self.prediction, weights, reps
+
+    def rollout(self, commands: list[torch.Tensor], feed: str = "binary") -> np.ndarray:
+        """Open loop from the current state: feed the stored prediction back as the frame with each of
+        `commands` (1, 2) in turn; returns the prediction after the last one (the stored one if there are
+        none). The state and the stored prediction are left as they were."""
+        prediction, leaves = self.prediction_tensor, self._leaves
+        if prediction is None:
+            raise RuntimeError("OnlineModel.rollout: no frame has been fed yet")
+        for command in commands:
+            fed = prediction if feed == "soft" else (prediction > 0.5).to(prediction.dtype)
+            if self._plain is not None:
+                out = self._plain(fed, command, *leaves)
+                prediction, leaves = out[0], list(out[1:])
+            else:
+                state = pytree.tree_unflatten(leaves, self._spec)
+                prediction, state, _ = self.model.step(fed, command, state)
+                leaves = pytree.tree_flatten(state)[0]
+        return prediction.numpy().reshape(self.image_shape)
+
+
+class FrameScore:
+    """Squared-error sums of predictions scored as their frames arrive: soft (probabilities), binarised at
+    0.5, and copy-last-frame's (the previous frame as the guess) on the same frames.
+
+    `add` only copies into a block of `BLOCK` rows; each full block is scored in one vectorised pass (a
+    dozen numpy calls per step would cost more than the copies)."""
+
+    BLOCK = 256
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.pixels = 0
+        self.soft_sq = 0.0
+        self.binary_sq = 0
+        self.copy_last_sq = 0
+        self._n = 0
+        self._predictions = self._targets = self._previous = None
+
+    def add(self, frame: np.ndarray, prediction: np.ndarray | None, previous: np.ndarray | None) -> None:
+        """Score `prediction` (H, W) of `frame` (H, W) {0, 1}, and `previous` (H, W) as copy-last's guess;
+        nothing before the first prediction."""
+        if prediction is None or previous is None:
+            return
+        if self._predictions is None:
+            shape = (self.BLOCK, *frame.shape)
+            self._predictions = np.empty(shape, np.float32)
+            self._targets, self._previous = np.empty(shape, np.uint8), np.empty(shape, np.uint8)
+        n = self._n
+        self._predictions[n] = prediction
+        self._targets[n] = frame
+        self._previous[n] = previous
+        self._n = n + 1
+        if self._n == self.BLOCK:
+            self._score_block()
+
+    def _score_block(self) -> None:
+        n = self._n
+        if not n:
+            return
+        predictions, targets = self._predictions[:n], self._targets[:n]  # (n, H, W)
+        diff = predictions - targets
+        # Per frame in float32 as `linetracer-eval` sums, then accumulated in float64.
+        self.soft_sq += float(np.einsum("nhw,nhw->n", diff, diff).astype(np.float64).sum())
+        # Both binary: the squared error is the number of pixels that differ.
+        self.binary_sq += int(np.count_nonzero((predictions > 0.5) != targets))
+        self.copy_last_sq += int(np.count_nonzero(self._previous[:n] != targets))
+        self.frames += n
+        self.pixels += targets[0].size * n
+        self._n = 0
+
+    def metrics(self) -> dict:
+        self._score_block()
+        n = self.pixels
+        mse = (lambda v: v / n) if n else (lambda v: math.nan)
+        return {"scored_frames": self.frames, "mse_soft": mse(self.soft_sq), "mse_binary": mse(self.binary_sq),
+                "copy_last_mse": mse(self.copy_last_sq)}
+
+
+class PairScore:
+    """Squared-error sums of one image stream against another (the compensated prediction, or the delayed
+    frame itself, against the frame the camera sees now)."""
+
+    def __init__(self) -> None:
+        self.frames = 0
+        self.pixels = 0
+        self.soft_sq = 0.0
+        self.binary_sq = 0
+
+    def add(self, guess: np.ndarray, frame: np.ndarray) -> None:
+        """`guess` (H, W) probabilities or {0, 1} (any dtype) of `frame` (H, W) {0, 1}."""
+        guess = np.asarray(guess, dtype=np.float32)
+        diff = guess - frame
+        self.soft_sq += float((diff * diff).sum())
+        self.binary_sq += int(np.count_nonzero((guess > 0.5) != frame))
+        self.frames += 1
+        self.pixels += frame.size
+
+    def metrics(self) -> dict:
+        n = self.pixels
+        return {"frames": self.frames, "mse_soft": self.soft_sq / n if n else math.nan,
+                "mse_binary": self.binary_sq / n if n else math.nan}
+
+
+class LatencyHistogram:
+    """Latencies in log-spaced bins (1% wide, 1 us to 10 s): median and p99 to 1% in constant memory."""
+
+    LOW_S = 1e-6
+    BINS_PER_E = 100  # bins per factor e: exp(1/100) - 1 = 1% wide
+
+    def __init__(self) -> None:
+        self.counts = np.zeros(int(math.log(1e7) * self.BINS_PER_E) + 2, dtype=np.int64)
+        self.count = 0
+        self.total_s = 0.0
+        self.max_s = 0.0
+
+    def add(self, seconds: float) -> None:
+        if seconds > self.LOW_S:
+            i = min(int(math.log(seconds / self.LOW_S) * self.BINS_PER_E) + 1, len(self.counts) - 1)
+        else:
+            i = 0
+        self.counts[i] += 1
+        self.count += 1
+        self.total_s += seconds
+        if seconds > self.max_s:
+            self.max_s = seconds
+
+    def quantile(self, q: float) -> float:
+        """Seconds at quantile q (the geometric centre of the bin holding it); nan when empty."""
+        if not self.count:
+            return math.nan
+        i = int(np.searchsorted(np.cumsum(self.counts), q * self.count, side="left"))
+        if i == 0:
+            return self.LOW_S
+        return self.LOW_S * math.exp((i - 0.5) / self.BINS_PER_E)
+
+    def metrics_ms(self) -> dict:
+        if not self.count:
+            return {"count": 0, "median_ms": math.nan, "p99_ms": math.nan, "mean_ms": math.nan, "max_ms": math.nan}
+        return {"count": self.count, "median_ms": self.quantile(0.5) * 1e3, "p99_ms": self.quantile(0.99) * 1e3,
+                "mean_ms": self.total_s / self.count * 1e3, "max_ms": self.max_s * 1e3}
