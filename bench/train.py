@@ -1,0 +1,59 @@
+"""`linetracer-bench train`: training throughput with and without Rerun logging, and evaluation
+throughput, in one run on a small freshly collected dataset.
+
+Rows: training steps/s, sequences/s and frames/s with `--rerun none` and with the default file sink at
+the default logging interval (losses every step, a validation sequence with the GU representations
+every `--log-every` steps); the logging cost as a fraction of training time; evaluation frames/s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from train.config import TrainConfig
+from train.evaluate import EvalConfig
+from train.evaluate import run as evaluate
+from train.trainer import run as train
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="linetracer-bench train", description=__doc__.splitlines()[0])
+    parser.add_argument("--data", type=Path, default=None, help="dataset to use (default: collect a small one)")
+    parser.add_argument("--steps", type=int, default=200, help="training steps per timed run")
+    parser.add_argument("--log-every", type=int, default=500, help="as linetracer-train --log-every")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
+        tmp = Path(tmp)
+        data = args.data
+        if data is None:
+            data = tmp / "data.zarr"
+            subprocess.run([sys.executable, "-m", "collect.cli", "--out", str(data), "--variants", "base,junction",
+                            "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
+        base = TrainConfig(data=data, out=tmp / "none", steps=args.steps, rerun="none", progress=False,
+                           threads=args.threads, eval_every=max(args.steps // 2, 1), log_every=args.log_every)
+        rows = []
+        for label, cfg in (("no logging", base),
+                           ("Rerun file, default interval", replace(base, out=tmp / "file", rerun="file"))):
+            result = train(cfg)  # result.seconds: the training loop alone, logging included
+            rows.append((label, result.seconds, result.sequences_per_s))
+        t0 = time.perf_counter()
+        report = evaluate(EvalConfig(checkpoint=tmp / "none", data=data, out=tmp / "eval.json", threads=args.threads))
+        eval_s = time.perf_counter() - t0
+    print(f"{args.steps} steps of batch {base.batch} x {base.window} frames, {args.threads} threads\n")
+    print("| training | loop s | sequences/s | frames/s |")
+    print("|---|---:|---:|---:|")
+    for label, wall, seqs in rows:
+        print(f"| {label} | {wall:.1f} | {seqs:.1f} | {seqs * base.window:.0f} |")
+    cost = rows[1][1] / rows[0][1] - 1
+    print(f"\nRerun logging cost: {cost:+.1%} of training time (goal < 5%)")
+    frames = sum(m["frames"]["scored"] for m in report["models"].values())
+    print(f"evaluation: {frames} scored frames over {len(report['models'])} models (with rollouts) in {eval_s:.1f} s "
+          f"= {frames / eval_s:.0f} frames/s")
+    return 0
