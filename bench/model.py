@@ -15,6 +15,7 @@ import argparse
 import dataclasses
 import os
 import time
+from collections.abc import Iterator
 
 import torch
 
@@ -100,12 +101,13 @@ def training_seq_s(model: torch.nn.Module, batch: int, steps: int, iterations: i
     return max(rates)
 
 
-def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) -> list[dict]:
-    """Train mtafa with each head on the same data; held-out errors against copy-last-frame."""
+def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) -> Iterator[dict]:
+    """Train mtafa with each head on the same data; held-out errors against copy-last-frame, a row at a time."""
     train_frames, train_actions = synthetic_sequences(512, steps, seed=seed)
     test_frames, test_actions = synthetic_sequences(128, steps, seed=seed + 1)
     torch.set_num_threads(2)
-    rows = []
+    yield {"model": "copy_last", "seconds": 0.0,
+           **_test_errors(build_model("copy_last", config), test_frames, test_actions)}
     for head in ("residual", "direct"):
         torch.manual_seed(seed)
         model = build_model("mtafa", dataclasses.replace(config, head=head))
@@ -118,11 +120,8 @@ def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) ->
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-        rows.append({"model": f"mtafa, {head} head", "seconds": time.perf_counter() - start,
-                     **_test_errors(model, test_frames, test_actions)})
-    rows.append({"model": "copy_last", "seconds": 0.0,
-                 **_test_errors(build_model("copy_last", config), test_frames, test_actions)})
-    return rows
+        yield {"model": f"mtafa, {head} head", "seconds": time.perf_counter() - start,
+               **_test_errors(model, test_frames, test_actions)}
 
 
 def _test_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> dict:
@@ -177,5 +176,6 @@ def main(argv: list[str] | None = None) -> int:
         print("\n| model | train (s) | frame error (Eq 8 mean) | wrong pixels after > 0.5 |")
         print("|---|---:|---:|---:|")
         for row in compare_heads(config, iterations, batch=16, steps=20, seed=0):
-            print(f"| {row['model']} | {row['seconds']:.0f} | {row['frame_error']:.5f} | {row['wrong_pixels']:.5f} |")
+            print(f"| {row['model']} | {row['seconds']:.0f} | {row['frame_error']:.5f} | {row['wrong_pixels']:.5f} |",
+                  flush=True)
     return 0

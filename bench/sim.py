@@ -18,12 +18,13 @@ from robot import LineFollower, Simulator, make_track
 
 
 def _rate(fn, steps: int, repeats: int) -> float:
-    """Best-of-`repeats` steps per second (the least disturbed run on a noisy machine)."""
+    """Best-of-`repeats` steps per CPU-second of this thread: the loop is single-threaded, and CPU time
+    does not count the time other processes hold the core (this machine is often shared)."""
     best = 0.0
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         fn(steps)
-        best = max(best, steps / (time.perf_counter() - t0))
+        best = max(best, steps / (time.thread_time() - t0))
     return best
 
 
@@ -70,7 +71,8 @@ def main(argv: list[str] | None = None) -> int:
     ]
     sim.close()
     base = rows[0][1]
-    print(f"track {args.track}, {args.steps} control steps x {args.repeats} runs (best), 5 substeps of 1/250 s\n")
+    print(f"track {args.track}, {args.steps} control steps x {args.repeats} runs (best), 5 substeps of 1/250 s,"
+          " rates in steps per CPU-second of one core\n")
     print("| step | steps/s | vs physics only |")
     print("|---|---:|---:|")
     for name, rate in rows:
