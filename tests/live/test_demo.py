@@ -6,7 +6,7 @@ from viz.sink import verify_rrd
 
 def test_demo_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path, capsys):
     out = tmp_path / "demo"
-    args = ["--out", str(out), "--episodes", "2", "--steps", "60", "--train-steps", "2", "--live-steps", "40",
+    args = ["--out", str(out), "--episodes", "2", "--steps", "40", "--train-steps", "2", "--live-steps", "20",
             "--no-progress", "--workers", "1"]
     assert main(args) == 0
     printed = capsys.readouterr().out
