@@ -37,7 +37,7 @@ def test_training_writes_a_self_describing_checkpoint(tiny_dataset, tmp_path):
     assert [h["step"] for h in metrics["history"]] == [4, 8]
 
 
-def test_training_is_deterministic_and_lowers_the_loss(tiny_dataset, tmp_path):
+def test_training_is_deterministic_for_a_fixed_seed(tiny_dataset, tmp_path):
     a = run(_cfg(tiny_dataset, tmp_path / "a", steps=30, eval_every=30))
     b = run(_cfg(tiny_dataset, tmp_path / "b", steps=30, eval_every=30))
     assert a.train_loss == b.train_loss and a.val_loss == b.val_loss
