@@ -92,7 +92,7 @@ def drive(track: Track, steps: int, seed: int = 0, sim_config: SimConfig | None 
     elapsed = time.perf_counter() - t0
     return DriveReport(
         track=track.name, steps=steps, sim_time_s=steps * sim.config.control_dt_s,
-        laps=progress / main.length_m if main.closed else progress / main.length_m,
+        laps=progress / main.length_m,
         mean_abs_cross_track_m=float(np.mean(cross)), max_abs_cross_track_m=float(np.max(cross)),
         line_lost_steps=int(lost_steps), line_losses=int(losses),
         changed_pixel_fraction=float(np.mean(changed)) if changed else 0.0,
