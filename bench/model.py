@@ -127,8 +127,10 @@ def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) ->
 def _test_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> dict:
     with torch.no_grad():
         output = model(frames, actions)
-    wrong = ((output.predictions[:, 1:] > 0.5).float() != frames[:, 1:]).float().mean()
-    return {"frame_error": output.frame_error.item(), "wrong_pixels": wrong.item()}
+    wrong = (output.predictions[:, 1:] > 0.5).float() != frames[:, 1:]  # (B, T-1, C, H, W)
+    changed = frames[:, 1:] != frames[:, :-1]
+    return {"frame_error": output.frame_error.item(), "wrong_pixels": wrong.float().mean().item(),
+            "wrong_changed": wrong[changed].float().mean().item()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -137,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, noisier figures)")
     parser.add_argument("--heads", action="store_true", help="also compare the residual and the direct head")
-    parser.add_argument("--head-iterations", type=int, default=400)
+    parser.add_argument("--head-iterations", type=int, default=1500, help="Adam steps per head")
     args = parser.parse_args(argv)
     config = PRESETS[args.preset]
     step_count, warmup, train_iterations = (200, 50, 1) if args.quick else (2000, 300, 3)
@@ -173,9 +175,9 @@ def main(argv: list[str] | None = None) -> int:
         iterations = 50 if args.quick else args.head_iterations
         print(f"\nhead comparison: mtafa trained {iterations} Adam steps at batch 16 x T = 20 on synthetic line "
               "sequences, errors on 128 held-out sequences (t >= 1)")
-        print("\n| model | train (s) | frame error (Eq 8 mean) | wrong pixels after > 0.5 |")
-        print("|---|---:|---:|---:|")
+        print("\n| model | train (s) | frame error (Eq 8 mean) | wrong pixels (> 0.5) | wrong of the changed pixels |")
+        print("|---|---:|---:|---:|---:|")
         for row in compare_heads(config, iterations, batch=16, steps=20, seed=0):
-            print(f"| {row['model']} | {row['seconds']:.0f} | {row['frame_error']:.5f} | {row['wrong_pixels']:.5f} |",
-                  flush=True)
+            print(f"| {row['model']} | {row['seconds']:.0f} | {row['frame_error']:.5f} | {row['wrong_pixels']:.5f} "
+                  f"| {row['wrong_changed']:.3f} |", flush=True)
     return 0

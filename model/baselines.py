@@ -13,7 +13,8 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.interface import SequenceOutput, StepInternals, check_sequence, error_units, pixel_head, sequence_loss
+from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head, sequence_loss,
+                             squared_pixel_error)
 
 
 class CopyLastState(NamedTuple):
@@ -35,10 +36,14 @@ def _previous_frames(frames: torch.Tensor) -> torch.Tensor:
     return torch.cat([torch.zeros_like(frames[:, :1]), frames[:, :-1]], 1)  # (B, T, C, H, W)
 
 
-def _pixel_layer_errors(frames: torch.Tensor, predictions: torch.Tensor) -> torch.Tensor:
-    """(B, T, C, H, W) twice -> (B, T, 1) mean error units (Eq 8)."""
+def _pixel_output(config: ModelConfig, frames: torch.Tensor, predictions: torch.Tensor,
+                  layer_weights: torch.Tensor) -> SequenceOutput:
+    """(B, T, C, H, W) twice -> the output with (B, T, 1) mean error units (Eq 8) and the loss of
+    `config.pixel_loss`, as MTAFAPredNet's frame layer."""
     errors = error_units(frames.flatten(0, 1), predictions.flatten(0, 1))  # (B T, 2C, H, W)
-    return errors.mean((1, 2, 3)).view(*frames.shape[:2], 1)  # (B, T, 1)
+    layer_errors = errors.mean((1, 2, 3)).view(*frames.shape[:2], 1)  # (B, T, 1)
+    squared = squared_pixel_error(errors).view(frames.shape[:2]) if config.pixel_loss == "squared" else None
+    return SequenceOutput(predictions, sequence_loss(layer_errors, layer_weights, squared), layer_errors)
 
 
 class CopyLast(nn.Module):
@@ -59,8 +64,7 @@ class CopyLast(nn.Module):
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         predictions = _previous_frames(frames)  # (B, T, C, H, W)
-        layer_errors = _pixel_layer_errors(frames, predictions)  # (B, T, 1)
-        return SequenceOutput(predictions, sequence_loss(layer_errors, self.layer_weights), layer_errors)
+        return _pixel_output(cfg, frames, predictions, self.layer_weights)
 
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: CopyLastState,
              return_internals: bool = False) -> tuple[torch.Tensor, CopyLastState, StepInternals | None]:
@@ -106,8 +110,7 @@ class LSTMPredictor(nn.Module):
         # The prediction of frame 0 comes from the zero state, as in init_state.
         hidden = torch.cat([torch.zeros_like(hidden[:, :1]), hidden], 1)  # (B, T, hidden)
         predictions = self._predict(hidden, _previous_frames(frames))  # (B, T, C, H, W)
-        layer_errors = _pixel_layer_errors(frames, predictions)  # (B, T, 1)
-        return SequenceOutput(predictions, sequence_loss(layer_errors, self.layer_weights), layer_errors)
+        return _pixel_output(cfg, frames, predictions, self.layer_weights)
 
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: LSTMState,
              return_internals: bool = False) -> tuple[torch.Tensor, LSTMState, StepInternals | None]:

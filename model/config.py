@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 HEADS = ("residual", "direct")
+PIXEL_LOSSES = ("squared", "absolute")
 
 
 @dataclass(frozen=True)
@@ -41,10 +42,16 @@ class ModelConfig:
     """False: the N units are mixed with equal weights, independent of the action (with num_units = 1,
     the PredNet ablation) and the LSTM baseline ignores the action."""
     head: str = "residual"
-    """Bottom-layer output: "residual" predicts the last frame plus a learned change, "direct" the paper's
-    f(Conv(R_1)) (Eq 7); both saturate to [0, 1]. Residual is the default: with about 1.5% of pixels
-    changing per step, it starts at copy-last-frame and only has to learn the change (see bench/model.py
-    --heads for the comparison)."""
+    """Bottom-layer output (model/interface.py pixel_head): "residual" predicts the last frame plus a learned
+    change, "direct" the paper's f(Conv(R_1)) (Eq 7). Residual is the default: it starts at copy-last-frame,
+    the bar to clear, and learned faster on synthetic lines (bench/model.py --heads); the two were level
+    after 1500 steps there, and a prototype on the robot's frames beat copy-last only with the residual."""
+    pixel_loss: str = "squared"
+    """The frame layer's loss term: "squared", the mean of the squared error units E_1 (the next-frame MSE),
+    or "absolute", PredNet's mean of E_1 (an L1 loss). Squared is the default: a pixel changes on about 1.5%
+    of the steps, and for a binary pixel the L1-optimal prediction is its median, the last frame's value
+    unless a change is more likely than not, so L1 training stays next to copy-last-frame; the squared
+    loss is minimised by the probability of a change (see RECIPE.md of the shipped model for the runs)."""
     layer_loss_weights: tuple[float, ...] = (1.0, 0.1, 0.1)
     """lambda_l of the PredNet loss: the weight of layer l's mean error units (0.1 above the frame, as the
     PredNet "L_all" model)."""
@@ -82,6 +89,7 @@ class ModelConfig:
                  "must be finite and > 0")
         _require(isinstance(self.use_action, bool), "use_action", self.use_action, "must be a bool")
         _require(self.head in HEADS, "head", self.head, f"must be one of {HEADS}")
+        _require(self.pixel_loss in PIXEL_LOSSES, "pixel_loss", self.pixel_loss, f"must be one of {PIXEL_LOSSES}")
         _require(_is_int(self.lstm_hidden) and self.lstm_hidden >= 1, "lstm_hidden", self.lstm_hidden,
                  "must be >= 1")
 

@@ -5,6 +5,7 @@ executed between frames k and k + 1. `predictions[:, t]` is the prediction of fr
 and actions[:, :t]; `predictions[:, 0]` comes from the initial state and is not scored by the loss.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import torch
@@ -51,21 +52,41 @@ def error_units(target: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
     return F.relu(torch.cat([difference, -difference], 1))  # (B, 2C, h, w)
 
 
+# The logit the residual head gives an unchanged pixel: the untrained model predicts the last frame with
+# probability 0.99, copy-last-frame up to that confidence.
+LAST_FRAME_LOGIT = math.log(0.99 / 0.01)
+
+
 def pixel_head(head: str, output: torch.Tensor, last_frame: torch.Tensor) -> torch.Tensor:
-    """The bottom-layer prediction, saturated to the pixel range [0, 1] as PredNet's SatLU: "direct" is
-    f(Conv(R_1)) of Eq 7 (ReLU, then the saturation); "residual" adds `output` as a change to the last frame.
-    A sigmoid instead trains worse here: on a tiny batch of moving bars the direct head stalls at the blank
-    frame, where the sigmoid's gradient has vanished, while the clamp fits it."""
+    """The bottom-layer prediction, saturated to the pixel range [0, 1].
+
+    "direct": clamp(output, 0, 1), Eq 7's f(Conv(R_1)) with PredNet's SatLU (ReLU, then the saturation).
+    "residual": sigmoid(output + g (2 last_frame - 1)), g = LAST_FRAME_LOGIT: the last frame plus a learned
+    change, in logit space. Each saturation is the one that trains (bench/model.py --heads, synthetic lines):
+    the clamp version of the residual, clamp(last_frame + output, 0, 1), never leaves copy-last-frame, since
+    every unchanged pixel drifts past its bound, where the clamp passes no gradient, and a change can then
+    never be pushed back across it; a sigmoid on the direct head stalls at the blank frame."""
     if head == "residual":
-        output = last_frame + output
+        return torch.sigmoid(torch.add(output, last_frame, alpha=2 * LAST_FRAME_LOGIT) - LAST_FRAME_LOGIT)
     return torch.clamp(output, 0.0, 1.0)
 
 
-def sequence_loss(layer_errors: torch.Tensor, layer_weights: torch.Tensor) -> torch.Tensor:
+def squared_pixel_error(pixel_errors: torch.Tensor) -> torch.Tensor:
+    """(B, 2C, H, W) error units E_1 of the frame -> (B,) mean squared pixel error: with E = [ReLU(d);
+    ReLU(-d)] (Eq 8), one of each pair is zero, so sum_channels E^2 = sum d^2."""
+    return pixel_errors.square().mean((1, 2, 3)) * 2  # (B,)
+
+
+def sequence_loss(layer_errors: torch.Tensor, layer_weights: torch.Tensor,
+                  pixel_squared: torch.Tensor | None = None) -> torch.Tensor:
     """PredNet's loss: sum_t w_t sum_l lambda_l mean(E_l(t)), averaged over the batch. w_0 = 0 because the
     first prediction comes from the empty initial state; the other steps share equal weight, so the scale
-    does not depend on T."""
-    return (layer_errors[:, 1:] * layer_weights).sum(-1).mean()  # (B, T-1, L) -> scalar
+    does not depend on T. `pixel_squared` (B, T), with ModelConfig.pixel_loss = "squared", replaces the
+    frame layer's mean error units by the mean squared pixel error."""
+    terms = layer_errors[:, 1:]  # (B, T-1, L)
+    if pixel_squared is not None:
+        terms = torch.cat([pixel_squared[:, 1:, None], terms[..., 1:]], -1)  # (B, T-1, L)
+    return (terms * layer_weights).sum(-1).mean()
 
 
 def check_sequence(frames: torch.Tensor, actions: torch.Tensor, image_channels: int, image_shape: tuple[int, int],

@@ -5,7 +5,7 @@ Ego-Motion", section 3; equation numbers below are the paper's).
 Per layer l = 1..L (index 0..L-1 in code), with N generative units (GU) d = 1..N:
 
     X_l(t)   = i(t) at l = 1, MaxPool(ReLU(Conv(E_{l-1}(t)))) above                        (Eq 6)
-    X^_l(t)  = ReLU(Conv(R_l(t))), at l = 1 saturated to [0, 1] (or the residual head)    (Eq 7)
+    X^_l(t)  = ReLU(Conv(R_l(t))); at l = 1 the pixel head, in [0, 1]                      (Eq 7)
     E_l(t)   = [ReLU(X_l(t) - X^_l(t)); ReLU(X^_l(t) - X_l(t))]                            (Eq 8)
     R^d_l(t) = (1 - 1/tau_l) R^d_l(t-1)
                + (1/tau_l) ConvLSTM_d(E_l(t-1), R_l(t-1), DeConv(R_{l+1}(t)))               (Eq 9, 3)
@@ -27,7 +27,8 @@ The initial state is all zeros, so predictions[:, 0] = X^_1 of R_1 = 0, which th
 `forward` runs exactly these two halves over a sequence, so stepping reproduces it.
 
 Loss, as in PredNet (Lotter et al. 2017): sum_t w_t sum_l lambda_l mean(E_l(t)), with w_0 = 0 and equal w_t
-after, lambda_l = ModelConfig.layer_loss_weights.
+after, lambda_l = ModelConfig.layer_loss_weights; by default (ModelConfig.pixel_loss = "squared") the frame
+layer's term is the mean of the squared error units instead, the next-frame MSE.
 """
 
 from typing import NamedTuple
@@ -38,7 +39,7 @@ from torch import nn
 
 from model.config import ModelConfig
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
-                             sequence_loss)
+                             sequence_loss, squared_pixel_error)
 
 
 class PredNetState(NamedTuple):
@@ -112,16 +113,19 @@ class MTAFAPredNet(nn.Module):
         batch, steps = frames.shape[:2]
         state = self.init_state(batch, frames.device, frames.dtype)
         attention = self._attention(actions)  # (B, T, L, N)
-        predictions, layer_errors = [], []
+        predictions, layer_errors, pixel_squared = [], [], []
         for t, (frame, attention_t) in enumerate(zip(frames.unbind(1), attention.unbind(1))):
             predictions.append(state.prediction)
             errors = self._bottom_up(frame, state)
             layer_errors.append(torch.stack([e.mean((1, 2, 3)) for e in errors], 1))  # (B, L)
+            if cfg.pixel_loss == "squared":
+                pixel_squared.append(squared_pixel_error(errors[0]))  # (B,)
             if t + 1 < steps:  # the update to T would predict a frame the sequence does not have
                 state = self._top_down(frame, errors, attention_t, state)
         layer_errors = torch.stack(layer_errors, 1)  # (B, T, L)
+        squared = torch.stack(pixel_squared, 1) if cfg.pixel_loss == "squared" else None  # (B, T)
         return SequenceOutput(predictions=torch.stack(predictions, 1),  # (B, T, C, H, W)
-                              loss=sequence_loss(layer_errors, self.layer_weights), layer_errors=layer_errors)
+                              loss=sequence_loss(layer_errors, self.layer_weights, squared), layer_errors=layer_errors)
 
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: PredNetState,
              return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:

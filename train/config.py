@@ -30,6 +30,9 @@ class TrainConfig:
     """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1)."""
     head: str = ""
     """Output head override: residual or direct (empty: the preset's, residual)."""
+    pixel_loss: str = ""
+    """Frame-layer loss override: squared (the next-frame MSE) or absolute (PredNet's L1); empty: the
+    preset's, squared."""
     batch: int = 16
     """Windows per batch."""
     window: int = 20
@@ -76,6 +79,8 @@ class TrainConfig:
             raise ValueError(f"--split must be episode or variant, got {self.split!r}")
         if self.head not in ("", "residual", "direct"):
             raise ValueError(f"--head must be residual or direct, got {self.head!r}")
+        if self.pixel_loss not in ("", "squared", "absolute"):
+            raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
         if self.grad_clip < 0 or self.log_every < 0:
             raise ValueError("--grad-clip and --log-every must be >= 0")
 

@@ -55,6 +55,8 @@ def model_config_for(cfg: TrainConfig, image_shape: tuple[int, int]) -> ModelCon
     changes: dict = {"image_shape": tuple(image_shape)}
     if cfg.head:
         changes["head"] = cfg.head
+    if cfg.pixel_loss:
+        changes["pixel_loss"] = cfg.pixel_loss
     if cfg.model == "prednet":
         changes.update(num_units=1, use_action=False)
     elif cfg.model == "lstm":

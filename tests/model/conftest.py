@@ -1,24 +1,9 @@
-"""Fixtures for model tests: random sequences in the dataset's alignment, and the default config."""
+"""Fixtures for the model tests."""
 
 import pytest
 import torch
 
 from model import ModelConfig
-
-
-@pytest.fixture
-def make_sequences():
-    """(batch, steps, config, seed) -> binary frames (B, T, C, H, W) and wheel velocities (B, T, A) in rad/s
-    on the scale of the real ones."""
-
-    def make(batch: int, steps: int, config: ModelConfig, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-        gen = torch.Generator().manual_seed(seed)
-        shape = (batch, steps, config.target_channels[0], *config.image_shape)
-        frames = (torch.rand(shape, generator=gen) > 0.8).float()
-        actions = 15.0 * torch.rand(batch, steps, config.action_dim, generator=gen)
-        return frames, actions
-
-    return make
 
 
 @pytest.fixture

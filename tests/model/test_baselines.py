@@ -1,10 +1,11 @@
 import torch
 
 from model import build_model
+from tests.model.helpers import random_sequences
 
 
-def test_copy_last_predicts_the_previous_frame(config, make_sequences):
-    frames, actions = make_sequences(2, 5, config)
+def test_copy_last_predicts_the_previous_frame(config):
+    frames, actions = random_sequences(2, 5, config)
     model = build_model("copy_last", config)
     assert list(model.parameters()) == []
     output = model(frames, actions)
@@ -21,8 +22,8 @@ def test_lstm_sees_the_action_only_when_asked(config):
     assert without.lstm.input_size == pixels
 
 
-def test_baseline_internals_hold_the_pixel_errors(config, make_sequences):
-    frames, actions = make_sequences(1, 2, config)
+def test_baseline_internals_hold_the_pixel_errors(config):
+    frames, actions = random_sequences(1, 2, config)
     for name in ("copy_last", "lstm"):
         model = build_model(name, config)
         state = model.init_state(1)

@@ -1,24 +1,17 @@
 """What every model name promises: registry, shapes, time alignment, step == sequence, checkpoints."""
 
 import io
+from dataclasses import replace
 
 import pytest
 import torch
 from torch import nn
 
 from model import MODEL_NAMES, ModelConfig, build_model
+from model.config import PIXEL_LOSSES
+from tests.model.helpers import random_sequences, randomised
 
 TRAINABLE = [name for name in MODEL_NAMES if name != "copy_last"]
-
-
-def randomised(model: nn.Module, seed: int = 0) -> nn.Module:
-    """Move every parameter off its initial value: the residual heads start at zero, which would hide how
-    the prediction depends on the inputs."""
-    gen = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for parameter in model.parameters():
-            parameter.add_(0.3 * torch.randn(parameter.shape, generator=gen))
-    return model
 
 
 def test_registry_names():
@@ -47,8 +40,8 @@ def test_unknown_name_lists_valid_ones(config):
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_sequence_shapes_and_range(name, config, make_sequences):
-    frames, actions = make_sequences(3, 5, config)
+def test_sequence_shapes_and_range(name, config):
+    frames, actions = random_sequences(3, 5, config)
     output = randomised(build_model(name, config))(frames, actions)
     assert output.predictions.shape == frames.shape
     assert output.predictions.min() >= 0 and output.predictions.max() <= 1
@@ -59,8 +52,8 @@ def test_sequence_shapes_and_range(name, config, make_sequences):
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_step_reproduces_sequence(name, config, make_sequences):
-    frames, actions = make_sequences(2, 7, config, seed=1)
+def test_step_reproduces_sequence(name, config):
+    frames, actions = random_sequences(2, 7, config, seed=1)
     model = randomised(build_model(name, config))
     with torch.no_grad():
         output = model(frames, actions)
@@ -74,16 +67,16 @@ def test_step_reproduces_sequence(name, config, make_sequences):
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_step_without_internals_returns_none(name, config, make_sequences):
-    frames, actions = make_sequences(1, 2, config)
+def test_step_without_internals_returns_none(name, config):
+    frames, actions = random_sequences(1, 2, config)
     model = build_model(name, config)
     prediction, _, internals = model.step(frames[:, 0], actions[:, 0], model.init_state(1))
     assert internals is None and prediction.shape == frames[:, 0].shape
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_prediction_of_frame_t_sees_only_frames_and_actions_before_t(name, config, make_sequences):
-    frames, actions = make_sequences(2, 6, config, seed=2)
+def test_prediction_of_frame_t_sees_only_frames_and_actions_before_t(name, config):
+    frames, actions = random_sequences(2, 6, config, seed=2)
     model = randomised(build_model(name, config))
     k = 3
     later_frames, later_actions = frames.clone(), actions.clone()
@@ -97,8 +90,8 @@ def test_prediction_of_frame_t_sees_only_frames_and_actions_before_t(name, confi
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_action_k_acts_on_the_prediction_of_frame_k_plus_1(name, config, make_sequences):
-    frames, actions = make_sequences(2, 6, config, seed=3)
+def test_action_k_acts_on_the_prediction_of_frame_k_plus_1(name, config):
+    frames, actions = random_sequences(2, 6, config, seed=3)
     model = randomised(build_model(name, config))
     k = 2
     other = actions.clone()
@@ -112,13 +105,18 @@ def test_action_k_acts_on_the_prediction_of_frame_k_plus_1(name, config, make_se
     assert uses_action == (not torch.allclose(changed[:, k + 1], reference[:, k + 1]))
 
 
+@pytest.mark.parametrize("pixel_loss", PIXEL_LOSSES)
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_loss_is_the_weighted_mean_of_scored_errors(name, config, make_sequences):
-    frames, actions = make_sequences(2, 5, config, seed=4)
+def test_loss_is_the_weighted_mean_of_scored_errors(name, pixel_loss, config):
+    config = replace(config, pixel_loss=pixel_loss)
+    frames, actions = random_sequences(2, 5, config, seed=4)
     output = randomised(build_model(name, config))(frames, actions)
     layers = output.layer_errors.shape[2]
     weights = torch.tensor(config.layer_loss_weights[:layers])
-    expected = (output.layer_errors[:, 1:] * weights).sum(-1).mean()  # time weight 0 at t = 0
+    terms = output.layer_errors.clone()  # (B, T, L)
+    if pixel_loss == "squared":  # the frame layer's term is the next-frame MSE
+        terms[..., 0] = (frames - output.predictions).square().mean((2, 3, 4))
+    expected = (terms[:, 1:] * weights).sum(-1).mean()  # time weight 0 at t = 0
     torch.testing.assert_close(output.loss, expected)
     torch.testing.assert_close(output.frame_error, output.layer_errors[:, 1:, 0].mean())
     # Eq 8 at the pixels: the two populations average to half the absolute error.
@@ -127,9 +125,9 @@ def test_loss_is_the_weighted_mean_of_scored_errors(name, config, make_sequences
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_short_or_misshaped_sequences_are_clear_errors(name, config, make_sequences):
+def test_short_or_misshaped_sequences_are_clear_errors(name, config):
     model = build_model(name, config)
-    frames, actions = make_sequences(2, 3, config)
+    frames, actions = random_sequences(2, 3, config)
     with pytest.raises(ValueError, match="T >= 2"):
         model(frames[:, :1], actions[:, :1])
     with pytest.raises(ValueError, match="frames"):
@@ -139,17 +137,16 @@ def test_short_or_misshaped_sequences_are_clear_errors(name, config, make_sequen
 
 
 @pytest.mark.parametrize("name", TRAINABLE)
-def test_untrained_residual_models_copy_the_last_frame(name, config, make_sequences):
-    frames, actions = make_sequences(2, 4, config)
+def test_untrained_residual_models_copy_the_last_frame(name, config):
+    frames, actions = random_sequences(2, 4, config)
     with torch.no_grad():
         predictions = build_model(name, config)(frames, actions).predictions
-        expected = build_model("copy_last", config)(frames, actions).predictions
-    assert torch.equal(predictions[:, 1:], expected[:, 1:])
+    torch.testing.assert_close(predictions[:, 1:], frames[:, :-1], rtol=0, atol=0.0100001)
 
 
 @pytest.mark.parametrize("name", TRAINABLE)
-def test_every_parameter_is_trained(name, config, make_sequences):
-    frames, actions = make_sequences(2, 4, config)
+def test_every_parameter_is_trained(name, config):
+    frames, actions = random_sequences(2, 4, config)
     model = randomised(build_model(name, config))  # past the zero-initialised head, which blocks all else
     model(frames, actions).loss.backward()
     untrained = [n for n, p in model.named_parameters() if p.grad is None or not p.grad.abs().sum() > 0]
@@ -157,8 +154,8 @@ def test_every_parameter_is_trained(name, config, make_sequences):
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_forward_and_step_create_no_modules_or_parameters(name, config, make_sequences, monkeypatch):
-    frames, actions = make_sequences(2, 3, config)
+def test_forward_and_step_create_no_modules_or_parameters(name, config, monkeypatch):
+    frames, actions = random_sequences(2, 3, config)
     model = build_model(name, config)
     parameters = {n: id(p) for n, p in model.named_parameters()}
     modules = [id(m) for m in model.modules()]
@@ -180,8 +177,8 @@ def test_forward_and_step_create_no_modules_or_parameters(name, config, make_seq
 
 
 @pytest.mark.parametrize("name", TRAINABLE)
-def test_checkpoint_round_trip_reproduces_outputs(name, config, make_sequences):
-    frames, actions = make_sequences(2, 5, config, seed=5)
+def test_checkpoint_round_trip_reproduces_outputs(name, config):
+    frames, actions = random_sequences(2, 5, config, seed=5)
     torch.manual_seed(0)
     model = randomised(build_model(name, config))
     buffer = io.BytesIO()
