@@ -20,8 +20,8 @@ class TrainConfig:
     """Dataset (zarr store) written by linetracer-collect."""
     out: Path
     """Run directory: checkpoint.pt, train.rrd, metrics.json land here."""
-    steps: int = 1500
-    """Optimizer steps (one batch each)."""
+    steps: int = 3000
+    """Optimizer steps (one batch each): about 5 minutes of one CPU core for MT-AFA-PredNet."""
     seed: int = 0
     """Seed of the initial weights, the validation split and the batch sampling."""
     model: str = "mtafa"
@@ -35,9 +35,11 @@ class TrainConfig:
     preset's, squared."""
     batch: int = 16
     """Windows per batch."""
-    window: int = 20
-    """Frames per training window (0.4 s); the first frame of a window is never scored."""
-    lr: float = 3e-3
+    window: int = 12
+    """Frames per training window (0.24 s); the first frame of a window is never scored. Short windows
+    buy more steps per CPU-second; on the robot's data, 12 frames at lr 0.01 reached a lower validation
+    MSE in 1500 steps than 20 frames at lr 0.003 in twice the time (RECIPE.md of the shipped model)."""
+    lr: float = 1e-2
     """Adam learning rate."""
     grad_clip: float = 1.0
     """Clip the gradient norm to this (0: off)."""

@@ -1,0 +1,156 @@
+"""The numbers behind claims 2-5: what the trained model's generative units do along recorded drives.
+
+The model is a pure predictor (it never steers), so running it over a recorded episode step by step is
+what it would compute online on the same drive. `trace` keeps, for every step k, the internals of
+`model.step(i_k, a_k)` (the state at k + 1, see model/interface.py StepInternals).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from collect import keys
+from train.trainer import frames_to_tensor
+
+# Turning classes of claim 5, from the wheel command: (right - left) / mean speed.
+TURN_CLASSES = ("left", "straight", "right")
+TURN_THRESHOLD = 0.15
+"""|omega_r - omega_l| / mean(omega) above this is a turn; the line follower's straights stay below it."""
+
+
+@dataclass
+class Trace:
+    """One model over one episode, (T, ...) numpy arrays, layer lists bottom first."""
+
+    mixed: list[np.ndarray]
+    """R_l (T, C_l, h, w), Eq 10."""
+    units: list[np.ndarray]
+    """R^d_l (T, N, C_l, h, w), Eq 9."""
+    unit_images: list[np.ndarray]
+    """(T, N, C_target_l, h, w): the image each unit alone generates (Eq 7)."""
+    attention: np.ndarray
+    """(T, L, N), Eq 5."""
+    predictions: np.ndarray
+    """(T, H, W): the prediction of frame k + 1 made at step k."""
+
+
+@torch.no_grad()
+def trace(model: torch.nn.Module, episode: dict[str, np.ndarray], steps: int | None = None) -> Trace:
+    frames = frames_to_tensor(episode[keys.IMAGE][None])[0]  # (T, 1, H, W)
+    actions = torch.from_numpy(np.ascontiguousarray(episode[keys.ACTION], dtype=np.float32))  # (T, A)
+    steps = len(frames) if steps is None else min(steps, len(frames))
+    state = model.init_state(1)
+    rows: dict[str, list] = {"mixed": [], "units": [], "unit_images": [], "attention": [], "predictions": []}
+    for k in range(steps):
+        prediction, state, internals = model.step(frames[k][None], actions[k][None], state, return_internals=True)
+        rows["mixed"].append([m[0].numpy() for m in internals.mixed])
+        rows["units"].append([u[0].numpy() for u in internals.unit_outputs])
+        rows["unit_images"].append([u[0].numpy() for u in internals.unit_images])
+        rows["attention"].append(np.stack([a[0].numpy() for a in internals.attention]))  # (L, N)
+        rows["predictions"].append(prediction[0, 0].numpy())
+    layers = len(rows["mixed"][0])
+    stack = {name: [np.stack([r[l] for r in rows[name]]) for l in range(layers)]
+             for name in ("mixed", "units", "unit_images")}
+    return Trace(stack["mixed"], stack["units"], stack["unit_images"], np.stack(rows["attention"]),
+                 np.stack(rows["predictions"]))
+
+
+def relative_change(series: np.ndarray) -> float:
+    """Mean over t of |x(t) - x(t-1)|_1 / mean_t |x(t)|_1 for (T, ...): how fast a layer's state moves,
+    in units of its own size, so layers of different scale compare."""
+    flat = series.reshape(len(series), -1)  # (T, D)
+    size = np.abs(flat).sum(1).mean()
+    if len(flat) < 2 or size == 0:
+        return float("nan")
+    return float(np.abs(np.diff(flat, axis=0)).sum(1).mean() / size)
+
+
+def layer_changes(tr: Trace) -> list[float]:
+    """Claim 2: the relative step-to-step change of each layer's R_l, bottom first."""
+    return [relative_change(m) for m in tr.mixed]
+
+
+def nearest_pass(pose: np.ndarray, point_m: tuple[float, float], region: tuple[float, float, float, float]) -> int:
+    """Claim 3: the step at which the car comes closest to `point_m`, among the steps after it first
+    left `region` (x0, x1, y0, y1), so that the state at that place carries the variant's memory; the
+    closest step of the whole episode when it never entered the region."""
+    xy = pose[:, :2]
+    inside = (xy[:, 0] >= region[0]) & (xy[:, 0] <= region[1]) & (xy[:, 1] >= region[2]) & (xy[:, 1] <= region[3])
+    distance = np.linalg.norm(xy - np.asarray(point_m), axis=1)  # (T,)
+    if inside.any():
+        first_in = int(np.flatnonzero(inside)[0])
+        out_after = np.flatnonzero(~inside[first_in:])
+        if len(out_after):
+            start = first_in + int(out_after[0])
+            return start + int(np.argmin(distance[start:]))
+    return int(np.argmin(distance))
+
+
+def variant_differences(states: dict[str, list[np.ndarray]]) -> list[float]:
+    """Claim 3: {variant: per layer (K, ...) states at the same places} -> per layer, the mean L1
+    distance between two variants' states over all pairs and places, relative to the mean L1 size."""
+    names = sorted(states)
+    layers = len(states[names[0]])
+    out = []
+    for l in range(layers):
+        size = np.mean([np.abs(states[n][l]).reshape(len(states[n][l]), -1).sum(1).mean() for n in names])
+        pairs = [np.abs(states[a][l] - states[b][l]).reshape(len(states[a][l]), -1).sum(1).mean()
+                 for i, a in enumerate(names) for b in names[i + 1:]]
+        out.append(float(np.mean(pairs) / size) if size > 0 and pairs else float("nan"))
+    return out
+
+
+def turn_classes(actions: np.ndarray) -> np.ndarray:
+    """(T, 2) wheel commands -> (T,) index into TURN_CLASSES."""
+    left, right = actions[:, 0].astype(np.float64), actions[:, 1].astype(np.float64)
+    mean = np.maximum((np.abs(left) + np.abs(right)) / 2, 1e-6)
+    turn = (right - left) / mean
+    return np.where(turn > TURN_THRESHOLD, 0, np.where(turn < -TURN_THRESHOLD, 2, 1))
+
+
+def attention_by_class(attention: np.ndarray, classes: np.ndarray, names: tuple[str, ...]) -> dict:
+    """Claim 5: (T, L, N) weights and (T,) class indices -> {class: (L, N) mean weights, count}."""
+    out = {}
+    for c, name in enumerate(names):
+        mask = classes == c
+        if mask.any():
+            out[name] = {"mean": attention[mask].mean(0).tolist(), "count": int(mask.sum())}
+    return out
+
+
+def specialisation(by_class: dict, a: str = "left", b: str = "right") -> list[dict]:
+    """Claim 5, per layer: the largest gap |mean w_d(a) - mean w_d(b)| over units d, and whether the
+    dominant unit differs between the two classes."""
+    if a not in by_class or b not in by_class:
+        return []
+    wa, wb = np.asarray(by_class[a]["mean"]), np.asarray(by_class[b]["mean"])  # (L, N)
+    return [{"layer": l + 1, "max_gap": float(np.abs(wa[l] - wb[l]).max()),
+             "dominant": [int(wa[l].argmax()) + 1, int(wb[l].argmax()) + 1],
+             "switches": bool(wa[l].argmax() != wb[l].argmax())} for l in range(len(wa))]
+
+
+def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, test_y: np.ndarray,
+                 classes: int, seed: int = 0, epochs: int = 300, weight_decay: float = 1e-3) -> float:
+    """Claim 4: multinomial logistic regression (standardised features, full-batch Adam) trained on one
+    set of episodes; the accuracy on another."""
+    mean, std = train_x.mean(0), train_x.std(0) + 1e-6
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.from_numpy(((train_x - mean) / std).astype(np.float32))  # (M, D)
+    y = torch.from_numpy(train_y.astype(np.int64))
+    layer = torch.nn.Linear(x.shape[1], classes)
+    with torch.no_grad():
+        layer.weight.copy_(0.01 * torch.randn(layer.weight.shape, generator=gen))
+        layer.bias.zero_()
+    optimizer = torch.optim.Adam(layer.parameters(), lr=0.05, weight_decay=weight_decay)
+    for _ in range(epochs):
+        loss = torch.nn.functional.cross_entropy(layer(x), y)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    with torch.no_grad():
+        test = torch.from_numpy(((test_x - mean) / std).astype(np.float32))
+        predicted = layer(test).argmax(1).numpy()
+    return float((predicted == test_y).mean())

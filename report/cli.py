@@ -1,0 +1,124 @@
+"""`linetracer-report`: regenerate the report on the paper's line-tracer findings, from a fixed seed.
+
+    linetracer-report --out DIR [--mode quick|full]
+
+collects the dataset, trains MT-AFA-PredNet and the baselines over several seeds, evaluates them, runs the
+analyses of `report/claims.py` and writes DIR/report.md with DIR/figures/*.png. Finished stages are
+reused when the command runs again on the same DIR.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import platform
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import torch
+import tyro
+
+from collect import open_dataset
+from report import claims as claims_module
+from report.config import ReportConfig
+from report.pipeline import collect_data, evaluate_runs, run_specs, train_models
+from train.checkpoint import package_versions
+
+PROG = "linetracer-report"
+REPORT_NAME = "report.md"
+
+
+def run(cfg: ReportConfig) -> dict:
+    """Build the report; returns {"report": path, "claims": [...], "timings_s": {...}}."""
+    cfg.validate()
+    torch.set_num_threads(1)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    data = collect_data(cfg)
+    timings["collect"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runs = train_models(cfg, data)
+    timings["train"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    dataset = open_dataset(data)
+    evaluation = evaluate_runs(cfg, dataset, runs)
+    timings["evaluate"] = time.perf_counter() - t0
+    ctx = claims_module.Context(cfg, dataset, runs, evaluation, out / "figures")
+    results = []
+    for make in claims_module.CLAIMS:
+        t0 = time.perf_counter()
+        results.append(make(ctx))
+        timings[f"claim {results[-1].number}"] = time.perf_counter() - t0
+    ctx.forget_traces()
+    text = render(cfg, dataset, results, timings)
+    (out / REPORT_NAME).write_text(text)
+    summary = {"report": str(out / REPORT_NAME), "timings_s": {k: round(v, 1) for k, v in timings.items()},
+               "claims": [{"number": c.number, "title": c.title, "numbers": c.numbers,
+                           "verdicts": [{"statement": s, "verdict": v, "evidence": e} for s, v, e in c.verdicts]}
+                          for c in results]}
+    (out / "report.json").write_text(json.dumps(summary, indent=1, default=float))
+    return summary
+
+
+def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float]) -> str:
+    budget = cfg.budget
+    total = sum(timings.values())
+    versions = package_versions()
+    lines = [
+        "# MT-AFA-PredNet on the line tracer: the paper's findings, measured",
+        "",
+        f"Regenerate with `linetracer-report --out {cfg.out} --mode {cfg.mode}` (every number and figure below "
+        f"comes from that command; seeds {list(cfg.seeds)}, data seed {cfg.data_seed}).",
+        "",
+        f"- **Data**: {dataset.num_episodes} episodes ({budget.episodes} per track of {', '.join(dataset.variants)}), "
+        f"{budget.steps} steps each (0.02 s), {dataset.num_frames} frames; fingerprint `{dataset.fingerprint()[:16]}`.",
+        f"- **Models**: {len(run_specs(cfg))} training runs of {budget.train_steps} steps, batch {budget.batch}, "
+        f"window {budget.window} (linetracer-train defaults otherwise); each scored on its own held-out "
+        "episodes (one in five per track, drawn with its seed) against copy-last-frame on the same episodes.",
+        f"- **Runtime**: {total / 60:.1f} min on {platform.machine()} with {cfg.workers} training processes ("
+        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").",
+        f"- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
+        f"- **Verdicts** follow rules fixed in `report/claims.py` before the numbers: a comparison over seeds "
+        "holds when every seed goes the claimed way (a ratio by at least 1%), does not hold when the mean goes the other way, and is "
+        "inconclusive in between.",
+        "",
+    ]
+    if cfg.mode == "quick":
+        lines += ["> **Quick mode**: a smoke run of the pipeline on a tiny budget. Its numbers say nothing about "
+                  "the paper; run `--mode full` for the report.", ""]
+    lines += ["## Summary", "", "| # | claim | verdict | evidence |", "|---|---|---|---|"]
+    for c in results:
+        for statement, verdict, evidence in c.verdicts:
+            lines.append(f"| {c.number} | {statement} | **{verdict}** | {evidence} |")
+    lines.append("")
+    for c in results:
+        lines += [f"## {c.number}. {c.title}", "", f"*Paper*: {c.paper}", ""]
+        for statement, verdict, evidence in c.verdicts:
+            lines.append(f"- {statement}: **{verdict}** ({evidence})")
+        lines.append("")
+        lines += c.body
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = tyro.cli(ReportConfig, args=argv, prog=PROG, description=ReportConfig.__doc__)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    try:
+        summary = run(cfg)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"{PROG}: error: {err}", file=sys.stderr)
+        return 1
+    for c in summary["claims"]:
+        for v in c["verdicts"]:
+            print(f"{c['number']}. {v['statement']}: {v['verdict']} ({v['evidence']})")
+    print(f"wrote {summary['report']} in {sum(summary['timings_s'].values()) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

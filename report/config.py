@@ -1,0 +1,69 @@
+"""`ReportConfig`: what `linetracer-report` regenerates, and the two budgets (quick for CI, full)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+# The tracks of the report: the paper's base closed track, its three variants (section 4.2) and the
+# junction track, where only the action tells which way the image will move.
+REPORT_VARIANTS = ("base", "variant1", "variant2", "variant3", "junction")
+STADIUM_VARIANTS = ("variant1", "variant2", "variant3")
+# The baselines every claim-1 table holds, next to MT-AFA-PredNet (model/ names).
+TRAINED_MODELS = ("mtafa", "prednet", "lstm", "lstm_action")
+# The time-constant presets compared in claim 2 (model.PRESETS names); table1 is the paper's.
+TAU_PRESETS = ("table1", "figures", "tau1")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """The size of one report: data, training and analysis."""
+
+    episodes: int
+    """Episodes per track."""
+    steps: int
+    """Control steps per episode (0.02 s each)."""
+    train_steps: int
+    """Optimizer steps of every trained model."""
+    batch: int
+    window: int
+    analysis_steps: int
+    """Steps of each held-out episode that the representation analyses (claims 2-5) run over."""
+
+
+BUDGETS = {
+    # Every figure and table of the full report, in a few seconds: numbers too small to mean anything.
+    "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150),
+    # The committed report: the default training budget of linetracer-train.
+    "full": Budget(episodes=10, steps=1000, train_steps=3000, batch=16, window=12, analysis_steps=1000),
+}
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """Regenerate the report on the paper's line-tracer findings: data, models, figures and verdicts."""
+
+    out: Path = Path("runs/report")
+    """Everything lands here: data.zarr, runs/, figures/*.png and report.md."""
+    mode: str = "full"
+    """full: the committed report (about an hour on 2 cores); quick: the same pipeline on a tiny budget."""
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Training seeds of every trained model (the spread of claim 1 and 6)."""
+    data_seed: int = 0
+    """Seed of the collection."""
+    workers: int = 2
+    """Training processes run side by side (one torch thread each)."""
+    progress: bool = True
+    """Progress bars."""
+
+    @property
+    def budget(self) -> Budget:
+        return BUDGETS[self.mode]
+
+    def validate(self) -> None:
+        if self.mode not in BUDGETS:
+            raise ValueError(f"--mode must be one of {', '.join(BUDGETS)}, got {self.mode!r}")
+        if len(self.seeds) < 1 or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"--seeds must be distinct and at least one, got {list(self.seeds)}")
+        if self.workers < 1:
+            raise ValueError(f"--workers must be >= 1, got {self.workers}")
