@@ -1,0 +1,57 @@
+"""linetracer-report end to end on the quick budget: every claim, figure and verdict, and a resumed run."""
+
+import json
+import re
+
+import pytest
+
+from report.cli import main
+from report.claims import FAILS, HOLDS, OPEN
+from report.pipeline import run_specs
+from report.config import ReportConfig
+
+
+@pytest.fixture(scope="module")
+def quick_report(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    assert main(["--out", str(out), "--mode", "quick", "--no-progress"]) == 0
+    return out
+
+
+def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
+    text = (quick_report / "report.md").read_text()
+    for number in range(1, 7):
+        assert f"\n## {number}. " in text
+    figures = re.findall(r"\]\(figures/([^)]+)\)", text)
+    assert len(figures) >= 5
+    for name in figures:
+        assert (quick_report / "figures" / name).stat().st_size > 1000
+    summary = json.loads((quick_report / "report.json").read_text())
+    assert [c["number"] for c in summary["claims"]] == [1, 2, 3, 4, 5, 6]
+    for claim in summary["claims"]:
+        assert claim["verdicts"]
+        assert all(v["verdict"] in (HOLDS, FAILS, OPEN) for v in claim["verdicts"])
+    assert "Quick mode" in text and "Runtime" in text
+    specs = run_specs(ReportConfig(out=quick_report, mode="quick"))
+    assert len(specs) == 3 * 4 + 2
+    assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
+
+
+def test_second_run_reuses_data_models_and_evaluation(quick_report):
+    runs = sorted((quick_report / "runs").glob("*/checkpoint.pt"))
+    before = {p: p.stat().st_mtime_ns for p in runs}
+    evaluation = (quick_report / "evaluation.json").stat().st_mtime_ns
+    assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress"]) == 0
+    assert {p: p.stat().st_mtime_ns for p in runs} == before
+    assert (quick_report / "evaluation.json").stat().st_mtime_ns == evaluation
+    timings = json.loads((quick_report / "report.json").read_text())["timings_s"]
+    assert timings["train"] < 5
+
+
+@pytest.mark.parametrize("args, word", [(["--mode", "huge"], "--mode"), (["--seeds", "1", "1"], "--seeds"),
+                                        (["--workers", "0"], "--workers")])
+def test_bad_flags_are_one_line_errors(tmp_path, capsys, args, word):
+    assert main(["--out", str(tmp_path / "r"), *args]) == 1
+    err = capsys.readouterr().err.strip()
+    assert word in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "r").exists()
