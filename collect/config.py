@@ -12,7 +12,8 @@ DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
 MAX_WORKERS = 64
 
 # Fields that say where and how to record, not what: they never make two datasets differ.
-_RUNTIME_FIELDS = ("out", "workers", "append", "overwrite", "progress")
+_RUNTIME_FIELDS = ("out", "workers", "backend", "ray_address", "append", "overwrite", "progress")
+BACKENDS = ("process", "ray")
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,13 @@ class CollectConfig:
     workers: int = 1
     """Worker processes recording episodes, one physics client each, while this process writes; 0
     records in this process (no parallelism, for debugging)."""
+    backend: Literal["process", "ray"] = "process"
+    """Where episodes are recorded: "process", --workers spawned processes on this machine; "ray", Ray tasks
+    on a cluster (`pip install 'linetracer[ray]'`), at most 2 x --workers in flight. The arrays are the
+    same either way."""
+    ray_address: str | None = None
+    """With --backend ray: the cluster to join ("auto", or host:port); by default a local Ray instance with
+    --workers CPUs is started and stopped."""
     start: Literal["default", "random"] = "default"
     """Where the car starts: the track's start pose, or a random pose on the line."""
     track_seed: int | None = None
@@ -72,6 +80,12 @@ class CollectConfig:
                 raise ValueError(f"CollectConfig.{name} must be an integer >= {low}, got {value!r}")
         if self.workers > MAX_WORKERS:
             raise ValueError(f"CollectConfig.workers must be <= {MAX_WORKERS}, got {self.workers}")
+        if self.backend not in BACKENDS:
+            raise ValueError(f"CollectConfig.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        if self.backend == "ray" and self.workers < 1:
+            raise ValueError("CollectConfig.workers must be >= 1 with backend 'ray' (the tasks in flight), got 0")
+        if self.ray_address is not None and self.backend != "ray":
+            raise ValueError("CollectConfig.ray_address needs backend 'ray'")
         if self.start not in ("default", "random"):
             raise ValueError(f"CollectConfig.start must be 'default' or 'random', got {self.start!r}")
         if self.track_seed is not None and (not isinstance(self.track_seed, int) or self.track_seed < 0):

@@ -24,6 +24,7 @@ from tqdm import tqdm
 from collect import keys
 from collect.config import CollectConfig
 from collect.dataset import open_dataset
+from collect.errors import DatasetError
 from collect.episode import EpisodeRecord
 from collect.plan import EpisodeTask, new_run, plan_episodes, planned, reconcile
 from collect.store import StoreWriter, remove_dataset
@@ -70,10 +71,14 @@ def open_or_create(cfg: CollectConfig) -> StoreWriter:
     return writer
 
 
-def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder) -> Iterator[list[EpisodeRecord]]:
+def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, backend: str = "process",
+                   ray_address: str | None = None) -> Iterator[list[EpisodeRecord]]:
     """Records of `tasks` in plan order, in batches: each batch is the next record plus those after
     it that are already done, so the writer commits them at once. `workers` 0 records in this process."""
     if not tasks:
+        return
+    if backend == "ray":
+        yield from _ray_batches(tasks, workers, recorder, ray_address)
         return
     if workers == 0:
         for task in tasks:
@@ -91,10 +96,10 @@ def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder) -
                     pending.append(pool.submit(recorder, task))
                 if not pending:
                     return
-                batch = [pending.popleft().result()]
-                while pending and pending[0].done():
+                batch = [pending.popleft().result()]  # a failure here has nothing before it to commit
+                while pending and pending[0].done() and pending[0].exception() is None:
                     batch.append(pending.popleft().result())
-                yield batch
+                yield batch  # a failed episode behind these raises next round, after they are committed
         finally:
             for future in pending:
                 future.cancel()
@@ -131,7 +136,7 @@ def _record(cfg: CollectConfig, recorder: Recorder) -> dict:
         bar = tqdm(total=planned(runs), initial=writer.num_episodes, unit="episode", desc="collect",
                    disable=not cfg.progress or not todo, dynamic_ncols=True)
         with bar:
-            for batch in _checked(record_batches(todo, cfg.workers, recorder), todo):
+            for batch in _checked(record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address), todo):
                 writer.append(batch)
                 frames += sum(len(r) for r in batch)
                 commits += 1
@@ -154,3 +159,45 @@ def _checked(batches: Iterable[list[EpisodeRecord]], tasks: list[EpisodeTask]) -
             if record.episode_index != task.episode_index or record.run != task.run:
                 raise RuntimeError(f"recorder returned episode {record.episode_index} for task {task.episode_index}")
         yield batch
+
+
+RAY_MISSING = "--backend ray needs Ray: pip install 'linetracer[ray]' (or pip install ray)"
+
+
+def _ray_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder,
+                 address: str | None) -> Iterator[list[EpisodeRecord]]:
+    """`record_batches` on Ray: each episode a task (one physics client per worker process, kept between
+    its tasks), at most 2 x `workers` in flight, results taken in plan order."""
+    try:
+        import ray
+    except ImportError:
+        raise DatasetError(RAY_MISSING) from None
+    started = not ray.is_initialized()
+    if started:
+        # A local instance sized to --workers, or the cluster at `address`; its worker logs (PyBullet's
+        # banners) stay in Ray's log files.
+        kwargs = {"num_cpus": workers} if address is None else {"address": address}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    remote = ray.remote(num_cpus=1, max_retries=0)(recorder)
+    in_flight = max(2 * workers, 4)
+    pending: deque = deque()
+    queue = iter(tasks)
+    try:
+        while True:
+            for task in itertools.islice(queue, in_flight - len(pending)):
+                pending.append(remote.remote(task))
+            if not pending:
+                return
+            batch = [ray.get(pending.popleft())]
+            while pending and ray.wait([pending[0]], timeout=0)[0]:
+                try:
+                    batch.append(ray.get(pending[0]))
+                except Exception:  # raised again next round, once the batch before it is committed
+                    break
+                pending.popleft()
+            yield batch
+    finally:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        if started:
+            ray.shutdown()

@@ -1,0 +1,26 @@
+"""A recording worker that fails: the episodes finished before it are committed, and the same command resumes."""
+
+import pytest
+
+from collect import open_dataset, run
+from collect.plan import EpisodeTask
+from tests.collect.conftest import assert_same_arrays, fake_config
+from tests.collect.fake import fake_record
+
+
+def failing_third(task: EpisodeTask):
+    if task.episode_index == 2:
+        raise RuntimeError("worker lost")
+    return fake_record(task)
+
+
+@pytest.mark.parametrize("workers", [0, 2])
+def test_a_failed_episode_keeps_the_ones_before_it(tmp_path, workers):
+    reference = tmp_path / "reference.zarr"
+    run(fake_config(reference), recorder=fake_record)
+    path = tmp_path / "d.zarr"
+    with pytest.raises(RuntimeError, match="worker lost"):
+        run(fake_config(path, workers=workers), recorder=failing_third)
+    assert open_dataset(path).num_episodes == 2
+    run(fake_config(path, workers=workers), recorder=fake_record)
+    assert_same_arrays(reference, path)
