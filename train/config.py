@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 # Fields that may change between a run and its `--resume` without changing what is computed.
-RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress")
+RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress", "device")
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,9 @@ class TrainConfig:
     resume: bool = False
     """Continue the run in --out from its checkpoint (same config; --steps may grow)."""
     threads: int = 2
-    """torch CPU threads (results are deterministic for a fixed seed and thread count)."""
+    """torch CPU threads per process (results are deterministic for a fixed seed and thread count)."""
+    device: str = "cpu"
+    """cpu, or cuda (under torchrun, rank r uses GPU LOCAL_RANK; see train/distributed.py)."""
     max_loss: float = 10.0
     """A loss above this (or NaN) stops the run: the error units lie in [0, 1], so it has exploded."""
     progress: bool = True
@@ -81,6 +83,8 @@ class TrainConfig:
             raise ValueError(f"--split must be episode or variant, got {self.split!r}")
         if self.head not in ("", "residual", "direct"):
             raise ValueError(f"--head must be residual or direct, got {self.head!r}")
+        if self.device not in ("cpu", "cuda"):
+            raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.pixel_loss not in ("", "squared", "absolute"):
             raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
         if self.grad_clip < 0 or self.log_every < 0:

@@ -34,7 +34,7 @@ def sequence_internals(model: torch.nn.Module, frames: torch.Tensor, actions: to
     for t in range(steps):
         prediction, state, internals = model.step(frames[:, t], actions[:, t], state, return_internals=True)
         if t + 1 < steps:
-            predictions.append(prediction[0].numpy())
+            predictions.append(prediction[0].cpu().numpy())
         if internals is None or not internals.attention:
             continue
         for key in per_layer:
@@ -42,7 +42,7 @@ def sequence_internals(model: torch.nn.Module, frames: torch.Tensor, actions: to
             if not per_layer[key]:
                 per_layer[key] = [[] for _ in values]
             for layer, value in enumerate(values):
-                per_layer[key][layer].append(value[0].numpy())
+                per_layer[key][layer].append(value[0].cpu().numpy())
     out = {"predictions": np.stack(predictions)}  # (T, 1, H, W)
     if per_layer["attention"]:
         # Internals of step t describe the state that predicts frame t + 1: shift by one so index t
@@ -61,7 +61,7 @@ def state_prediction(model: torch.nn.Module, state, frames: torch.Tensor) -> np.
     prediction = getattr(state, "prediction", None)
     if prediction is None:
         return np.zeros(frames.shape[2:], dtype=np.float32)
-    return prediction[0].numpy()
+    return prediction[0].cpu().numpy()
 
 
 class TrainingLogger:
@@ -105,7 +105,7 @@ class TrainingLogger:
         internals = sequence_internals(model, frames, actions)
         model.train(was_training)
         self.viz.log_validation_sequence(
-            step, frames[0, :, 0].numpy(), internals["predictions"][:, 0], actions[0].numpy(),
+            step, frames[0, :, 0].cpu().numpy(), internals["predictions"][:, 0], actions[0].cpu().numpy(),
             internals["attention"], internals["unit_outputs"], internals["unit_images"],
             internals["representation_change"],
         )

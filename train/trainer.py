@@ -23,6 +23,7 @@ from collect.dataset import Dataset
 from model import PRESETS, ModelConfig, build_model
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
+from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap
 from train.rerun_log import TrainingLogger
 
 log = logging.getLogger(__name__)
@@ -69,9 +70,12 @@ def frames_to_tensor(frames: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(frames.astype(np.float32)).unsqueeze(2)
 
 
-def _batch(windows, js) -> tuple[torch.Tensor, torch.Tensor]:
+def _batch(windows, js, device: torch.device | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     frames, actions = windows.batch(js)
-    return frames_to_tensor(frames), torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
+    frames, actions = frames_to_tensor(frames), torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
+    if device is not None and device.type != "cpu":
+        frames, actions = frames.to(device), actions.to(device)
+    return frames, actions
 
 
 def validation_windows(dataset: Dataset, val_ids: np.ndarray, window: int):
@@ -84,7 +88,8 @@ def validation_windows(dataset: Dataset, val_ids: np.ndarray, window: int):
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, windows, batch: int = 64) -> tuple[float, float, list[float]]:
+def validate(model: torch.nn.Module, windows, batch: int = 64,
+             device: torch.device | None = None) -> tuple[float, float, list[float]]:
     """(mean loss, next-frame MSE on scored frames, per-layer mean error) over the validation windows."""
     if len(windows) == 0:
         return math.nan, math.nan, []
@@ -92,7 +97,7 @@ def validate(model: torch.nn.Module, windows, batch: int = 64) -> tuple[float, f
     losses, mses, layers, weights = [], [], [], []
     for lo in range(0, len(windows), batch):
         js = np.arange(lo, min(lo + batch, len(windows)))
-        frames, actions = _batch(windows, js)
+        frames, actions = _batch(windows, js, device)
         out = model(frames, actions)
         losses.append(float(out.loss))
         mses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
@@ -130,9 +135,18 @@ def _check_resumable(ckpt: dict, cfg: TrainConfig, dataset: Dataset, path: Path)
 
 
 def run(cfg: TrainConfig) -> TrainResult:
-    """Train as `cfg` says; returns where the checkpoint is and the final losses."""
+    """Train as `cfg` says; returns where the checkpoint is and the final losses. Under torchrun, every
+    rank calls this (train/distributed.py)."""
     cfg.validate()
     torch.set_num_threads(cfg.threads)
+    world = init_world(cfg.device)
+    try:
+        return _run(cfg, world, device_for(cfg.device, world))
+    finally:
+        close_world(world)
+
+
+def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     dataset = open_dataset(cfg.data)
     image_shape = tuple(int(s) for s in dataset.data["observation.image"].shape[1:])
     ckpt_path = Path(cfg.out) / CHECKPOINT_NAME
@@ -142,10 +156,11 @@ def run(cfg: TrainConfig) -> TrainResult:
         _check_resumable(ckpt, cfg, dataset, ckpt_path)
     elif ckpt_path.exists():
         raise CheckpointError(f"{ckpt_path}: a run is already there (use --resume to continue it, or another --out)")
+    barrier(world)  # every rank has checked --out before rank 0 writes there
 
     torch.manual_seed(cfg.seed)
     model_cfg = model_config_for(cfg, image_shape)
-    model = build_model(cfg.model, model_cfg)
+    model = build_model(cfg.model, model_cfg).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = torch.optim.Adam(params, lr=cfg.lr) if params else None
     rng = np.random.default_rng(cfg.seed)
@@ -156,7 +171,7 @@ def run(cfg: TrainConfig) -> TrainResult:
     if ckpt is not None:
         if tuple(ckpt["dataset"]["image_shape"]) != image_shape:
             raise CheckpointError(f"{ckpt_path}: checkpoint frames {ckpt['dataset']['image_shape']} != dataset {list(image_shape)}")
-        model.load_state_dict(ckpt["model_state"])
+        model.load_state_dict(ckpt["model_state"])  # load_checkpoint maps it to the CPU; copied to `device`
         if optimizer is not None:
             optimizer.load_state_dict(ckpt["optimizer_state"])
         rng.bit_generator.state = ckpt["rng"]["numpy"]
@@ -172,26 +187,34 @@ def run(cfg: TrainConfig) -> TrainResult:
     val_windows = validation_windows(dataset, split[1], cfg.window)
     run_dir = Path(cfg.out)
     run_dir.mkdir(parents=True, exist_ok=True)
-    logger = TrainingLogger.open(cfg, run_dir, model, resumed_at=step if ckpt is not None else None)
+    # Only rank 0 records; the others open no sink.
+    logger = TrainingLogger.open(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, model,
+                                 resumed_at=step if ckpt is not None else None)
     val_sample = None
-    if len(split[1]):  # one fixed validation window for the Rerun views
-        val_sample = _batch(val_windows, [0])
+    if len(split[1]) and world.is_main:  # one fixed validation window for the Rerun views
+        val_sample = _batch(val_windows, [0], device)
+    trained = wrap(model, world, device)
 
     def checkpoint(at: int) -> None:
-        save_checkpoint(ckpt_path, _payload(cfg, model, optimizer, rng, at, dataset, split, history))
+        if world.is_main:
+            save_checkpoint(ckpt_path, _payload(cfg, model, optimizer, rng, at, dataset, split, history))
 
     if ckpt is None:
         checkpoint(0)
     t_start = time.perf_counter()
     start_step = step
     loss_value = math.nan
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress, desc=f"train {cfg.model}", unit="step")
+    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not world.is_main,
+               desc=f"train {cfg.model}", unit="step")
     try:
         while step < cfg.steps:
-            js = rng.integers(0, len(train_windows), size=cfg.batch)
-            frames, actions = _batch(train_windows, js)
-            out = model(frames, actions)
-            loss_value = float(out.loss.detach())
+            js = rng.integers(0, len(train_windows), size=cfg.batch * world.size)  # the global batch
+            frames, actions = _batch(train_windows, shard(js, world), device)
+            out = trained(frames, actions)
+            # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
+            reported = mean_over_ranks(torch.cat([out.loss.detach()[None],
+                                                  out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
+            loss_value = float(reported[0])
             if not math.isfinite(loss_value) or loss_value > cfg.max_loss:
                 raise TrainingError(
                     f"loss {loss_value:.4g} at step {step + 1} (limit {cfg.max_loss}); "
@@ -205,9 +228,9 @@ def run(cfg: TrainConfig) -> TrainResult:
                 optimizer.step()
             step += 1
             bar.update(1)
-            logger.log_train(step, loss_value, out.layer_errors[:, 1:].mean((0, 1)).tolist())
+            logger.log_train(step, loss_value, reported[1:].tolist())
             if step % cfg.eval_every == 0 or step == cfg.steps:
-                val_loss, val_mse, val_layers = validate(model, val_windows)
+                val_loss, val_mse, val_layers = validate(model, val_windows, device=device)
                 history.append({"step": step, "train_loss": loss_value, "val_loss": val_loss,
                                 "val_frame_mse": val_mse, "val_layer_errors": val_layers})
                 logger.log_validation(step, val_loss, val_layers)
@@ -223,8 +246,10 @@ def run(cfg: TrainConfig) -> TrainResult:
     result = TrainResult(
         run_dir=run_dir, checkpoint=ckpt_path, step=step, train_loss=float(last["train_loss"]),
         val_loss=float(last["val_loss"]), val_frame_mse=float(last["val_frame_mse"]), seconds=seconds,
-        sequences_per_s=(step - start_step) * cfg.batch / seconds if seconds > 0 else math.nan,
+        sequences_per_s=(step - start_step) * cfg.batch * world.size / seconds if seconds > 0 else math.nan,
     )
+    if not world.is_main:
+        return result
     (run_dir / "metrics.json").write_text(json.dumps({
         "step": result.step, "train_loss": result.train_loss, "val_loss": result.val_loss,
         "val_frame_mse": result.val_frame_mse, "seconds": round(seconds, 2),
