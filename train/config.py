@@ -16,8 +16,8 @@ RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress", "device")
 class TrainConfig:
     """Train MT-AFA-PredNet (or a baseline) on a dataset from `linetracer-collect`."""
 
-    data: Path
-    """Dataset (zarr store) written by linetracer-collect."""
+    data: str
+    """Dataset (zarr store) written by linetracer-collect: a path, or an fsspec URL (s3://..., gs://...)."""
     out: Path
     """Run directory: checkpoint.pt, train.rrd, metrics.json land here."""
     steps: int = 3000
@@ -98,8 +98,8 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         values = {k: v for k, v in data.items() if k in known}
-        for key in ("data", "out"):
-            values[key] = Path(values[key])
+        values["data"] = str(values["data"])
+        values["out"] = Path(values["out"])
         values["val_variants"] = tuple(values.get("val_variants", ()))
         return cls(**values)
 

@@ -44,8 +44,8 @@ class EvalConfig:
 
     checkpoint: Path
     """The checkpoint to evaluate (RUN_DIR or RUN_DIR/checkpoint.pt); its held-out split is used."""
-    data: Path
-    """Dataset to evaluate on."""
+    data: str
+    """Dataset to evaluate on: a path, or an fsspec URL."""
     out: Path
     """JSON output file; a markdown table is written next to it (same name, .md)."""
     baselines: tuple[Path, ...] = ()
