@@ -25,7 +25,8 @@ class CollectConfig:
     """
 
     out: str
-    """Dataset directory (a zarr v3 store); created if missing, resumed if it holds this config."""
+    """Dataset directory (a zarr v3 store), or a URL fsspec understands (s3://bucket/lt.zarr; one writer
+    at a time there, see collect/store.py); created if missing, resumed if it holds this config."""
     variants: str = DEFAULT_VARIANTS
     """Comma-separated track variants, from: base, variant1, variant2, variant3, junction, random."""
     episodes: int = 4

@@ -1,7 +1,7 @@
 """Reading trajectory datasets for training: episodes, train/validation splits, and windows of T
 consecutive steps that never cross an episode boundary.
 
-    ds = open_dataset("data/lt.zarr")
+    ds = open_dataset("data/lt.zarr")  # or a URL: "s3://bucket/lt.zarr" (see collect.location)
     train_ids, val_ids = ds.split(val_fraction=0.2, seed=0)
     windows = ds.windows(train_ids, length=16)
     frames, actions = windows.get(0)  # (16, 8, 12) uint8, (16, 2) float32
@@ -21,13 +21,14 @@ import numpy as np
 
 from collect import keys
 from collect.errors import DatasetError
-from collect.store import check_episode_ends, open_arrays, open_group, read_committed
+from collect.layout import check_episode_ends, open_arrays, open_group, read_committed
+from collect.location import as_location
 
 
 def open_dataset(path: str | Path) -> Dataset:
-    """Load the committed episodes of the store at `path`; a missing or corrupt store is a one-line
-    `DatasetError` naming the path and the problem."""
-    path = Path(path)
+    """Load the committed episodes of the store at `path` (a local path or a URL fsspec understands);
+    a missing or corrupt store is a one-line `DatasetError` naming the path and the problem."""
+    path = as_location(path)
     group, attrs = open_group(path, mode="r")
     commit = attrs["commit"]
     arrays = open_arrays(path, group, commit)
@@ -51,10 +52,11 @@ class Dataset:
     """The committed episodes of a store, in memory.
 
     `data[key]` are (N, ...) arrays over all steps (keys in `collect.keys`), `meta[key]` (E,) arrays
-    over episodes; `attrs` the store's root attributes (config of every collection run, vocabularies).
+    over episodes; `attrs` the store's root attributes (config of every collection run, vocabularies);
+    `path` a `Path`, or the URL string of a store on object storage.
     """
 
-    def __init__(self, path: Path, data: dict[str, np.ndarray], meta: dict[str, np.ndarray], attrs: dict) -> None:
+    def __init__(self, path: str | Path, data: dict[str, np.ndarray], meta: dict[str, np.ndarray], attrs: dict) -> None:
         self.path = path
         self.data = data
         self.meta = meta

@@ -20,7 +20,7 @@ class InspectConfig:
     """Summarise a trajectory dataset."""
 
     path: tyro.conf.Positional[str]
-    """The dataset directory (a zarr v3 store written by linetracer-collect)."""
+    """The dataset directory (a zarr v3 store written by linetracer-collect), or its URL (s3://...)."""
     json: bool = False
     """Print the summary as JSON (for scripts) instead of a table."""
 

@@ -101,7 +101,7 @@ def planned(runs: list[dict]) -> int:
     return sum(run["num_episodes"] for run in runs)
 
 
-def reconcile(path: Path, runs: list[dict], committed: int, cfg: CollectConfig) -> list[dict]:
+def reconcile(path: str | Path, runs: list[dict], committed: int, cfg: CollectConfig) -> list[dict]:
     """The runs after this command: unchanged (resume, or nothing to do), the last one grown, or one
     more run (`--append`). A different config without --append is a DatasetError naming what differs."""
     requested = cfg.dataset_config()

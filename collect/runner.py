@@ -17,7 +17,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
-from pathlib import Path
 
 from tqdm import tqdm
 
@@ -27,7 +26,8 @@ from collect.dataset import open_dataset
 from collect.errors import DatasetError
 from collect.episode import EpisodeRecord
 from collect.plan import EpisodeTask, new_run, plan_episodes, planned, reconcile
-from collect.store import StoreWriter, remove_dataset
+from collect.location import as_location
+from collect.store import StoreWriter, is_vacant, remove_dataset
 from collect.summary import summarize
 
 log = logging.getLogger(__name__)
@@ -49,10 +49,10 @@ def initial_vocab() -> dict[str, list[str]]:
 
 def open_or_create(cfg: CollectConfig) -> StoreWriter:
     """The writer for cfg.out: a new store, or the existing one reconciled with cfg (see `reconcile`)."""
-    path = Path(cfg.out)
+    path = as_location(cfg.out)
     if cfg.overwrite:
         remove_dataset(path)
-    if not path.exists() or (path.is_dir() and not any(path.iterdir())):
+    if is_vacant(path):
         attrs = {
             "keys": {keys.DATA_GROUP: list(keys.DATA_SPECS), keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS]},
             "vocab": initial_vocab(),

@@ -1,4 +1,5 @@
-"""The zarr v3 trajectory store on disk: layout checks, creation, and the crash-safe episode writer.
+"""Writing the zarr v3 trajectory store, at a local path or a URL: creation, removal and the
+crash-safe episode writer (opening and checking a store is `collect.layout`).
 
 Commit protocol (one or a few episodes at a time; the collecting parent is the only writer):
   1. grow every `data/*` array and every per-episode `meta/*` array and write the episodes into them;
@@ -11,6 +12,20 @@ trust, and `meta/episode_ends` up to it. A writer opening a store first cuts eve
 commit. A new store is built in a hidden sibling directory and renamed into place, so a kill during
 creation leaves nothing at the path. (Atomic renames protect against killed processes; zarr does not
 fsync, so a power loss may still lose recently written files.)
+
+At a URL (`collect.location`: s3://, gs://, memory://, file://) there is no rename of a directory and
+no flock, so:
+- There is no writer lock: one writer at a time per URL is the user's responsibility (two writers
+  appending to one store corrupt it). Readers need no lock.
+- A new store is written in place: its empty layout is built in memory and copied object by object,
+  the root `zarr.json` last. Until that object exists the URL holds no dataset; what a kill leaves
+  before it (only group, array and chunk objects of this layout) is deleted by the next writer, which
+  then creates the store again. `--overwrite` deletes the root `zarr.json` first and then the rest
+  (`rm(recursive=True)`), so a kill midway leaves remains of the same kind.
+- Commits keep the order above; step 3 is one write of the root `zarr.json`, the last object written.
+  An object store (S3, GCS) writes each object whole, so a kill leaves either the old or the new
+  commit record, and the cut-back on open repairs the rest as for local stores. fsspec's local
+  filesystem (file://) writes files in place, not atomically: use a plain path for a local dataset.
 """
 
 from __future__ import annotations
@@ -28,117 +43,18 @@ from pathlib import Path
 import numpy as np
 import zarr
 from zarr.core.sync import sync as zarr_sync
+from zarr.storage import MemoryStore
 
 from collect import keys
 from collect.episode import RECORDED_KEYS, EpisodeRecord
 from collect.errors import DatasetError
+from collect.layout import ROOT_METADATA, array_names, check_episode_ends, open_arrays, open_group, read_committed
+from collect.location import as_location, is_url, url_fs
 
 log = logging.getLogger(__name__)
 
 
-# --- reading and checking -----------------------------------------------------------------------
-def open_group(path: str | Path, mode: str = "r") -> tuple[zarr.Group, dict]:
-    """Open the store's root group and check that it is a trajectory dataset this code reads;
-    returns (group, root attrs)."""
-    path = Path(path)
-    if not path.exists():
-        raise DatasetError(f"{path}: no dataset here (the path does not exist)")
-    if not path.is_dir():
-        raise DatasetError(f"{path}: not a dataset (not a directory)")
-    if not (path / "zarr.json").is_file():
-        raise DatasetError(f"{path}: not a zarr store (no zarr.json)")
-    try:
-        group = zarr.open_group(str(path), mode=mode, zarr_format=3)
-        attrs = group.attrs.asdict()
-    except Exception as err:  # zarr raises many kinds on bad metadata; all mean the same here
-        raise DatasetError(f"{path}: corrupt store, unreadable root metadata ({_one_line(err)})") from None
-    if attrs.get("format") != keys.FORMAT:
-        raise DatasetError(f"{path}: not a linetracer trajectory dataset (attrs format is {attrs.get('format')!r})")
-    if attrs.get("schema_version") != keys.SCHEMA_VERSION:
-        raise DatasetError(
-            f"{path}: dataset schema version {attrs.get('schema_version')!r} is not the supported "
-            f"{keys.SCHEMA_VERSION}"
-        )
-    commit = attrs.get("commit")
-    if not (isinstance(commit, dict) and _is_count(commit.get("num_episodes")) and _is_count(commit.get("num_frames"))):
-        raise DatasetError(f"{path}: corrupt store, bad commit record {commit!r}")
-    for name in ("runs", "vocab"):
-        if name not in attrs:
-            raise DatasetError(f"{path}: corrupt store, root attrs lack {name!r}")
-    return group, attrs
-
-
-def _is_count(value) -> bool:
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
-
-
-def _one_line(err: BaseException) -> str:
-    text = " ".join(str(err).split())
-    return f"{type(err).__name__}: {text}"[:300]
-
-
-def array_names() -> list[str]:
-    """Every array of the layout, as `group/key` paths."""
-    return (
-        [f"{keys.DATA_GROUP}/{k}" for k in keys.DATA_SPECS]
-        + [f"{keys.META_GROUP}/{k}" for k in keys.META_SPECS]
-        + [f"{keys.META_GROUP}/{keys.EPISODE_ENDS}"]
-    )
-
-
-def _spec(name: str) -> tuple[tuple[int, ...], np.dtype]:
-    group, key = name.split("/", 1)
-    if group == keys.DATA_GROUP:
-        return keys.DATA_SPECS[key]
-    return (), (keys.META_SPECS.get(key) or np.dtype(np.int64))
-
-
-def open_arrays(path: Path, group: zarr.Group, commit: dict) -> dict[str, zarr.Array]:
-    """Every layout array, checked for dtype, shape and length against the commit."""
-    arrays = {}
-    n, e = commit["num_frames"], commit["num_episodes"]
-    for name in array_names():
-        try:
-            arr = group[name]
-        except KeyError:
-            raise DatasetError(f"{path}: corrupt store, array {name} is missing") from None
-        except Exception as err:
-            raise DatasetError(f"{path}: corrupt store, array {name} is unreadable ({_one_line(err)})") from None
-        if not isinstance(arr, zarr.Array):
-            raise DatasetError(f"{path}: corrupt store, {name} is not an array")
-        tail, dtype = _spec(name)
-        if arr.dtype != dtype or tuple(arr.shape[1:]) != tail:
-            raise DatasetError(
-                f"{path}: corrupt store, {name} is {arr.dtype}{tuple(arr.shape)}, expected {dtype} (N, {tail})"
-            )
-        need = n if name.startswith(keys.DATA_GROUP + "/") else e
-        if arr.shape[0] < need:
-            raise DatasetError(
-                f"{path}: corrupt store, {name} holds {arr.shape[0]} entries but {need} are committed"
-            )
-        arrays[name] = arr
-    return arrays
-
-
-def read_committed(path: Path, arr: zarr.Array, name: str, count: int) -> np.ndarray:
-    """The first `count` entries of an array, loaded; unreadable chunks are a DatasetError."""
-    try:
-        return np.asarray(arr[:count])
-    except Exception as err:
-        raise DatasetError(f"{path}: corrupt store, cannot read {name} ({_one_line(err)})") from None
-
-
-def check_episode_ends(path: Path, ends: np.ndarray, num_frames: int) -> None:
-    if len(ends) and (ends[0] < 1 or np.any(np.diff(ends) < 1) or ends[-1] != num_frames):
-        raise DatasetError(
-            f"{path}: corrupt store, meta/{keys.EPISODE_ENDS} is not increasing to the committed "
-            f"{num_frames} frames (ends at {int(ends[-1])})"
-        )
-    if not len(ends) and num_frames:
-        raise DatasetError(f"{path}: corrupt store, {num_frames} frames committed without episodes")
-
-
-# --- writing ------------------------------------------------------------------------------------
+# --- creating and removing ---------------------------------------------------------------------
 def _lock(path: Path) -> int:
     """An exclusive lock on the store directory itself (no lock file to confuse zarr), released
     by the kernel however the process ends."""
@@ -155,9 +71,46 @@ def _sibling(path: Path, tag: str) -> Path:
     return path.parent / f".{path.name}.{tag}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
 
 
-def remove_dataset(path: Path) -> None:
+def is_vacant(path: str | Path) -> bool:
+    """Nothing a writer must keep is at `path`: nothing at all, an empty directory, or at a URL the
+    remains of a killed creation or removal (see the module docstring)."""
+    path = as_location(path)
+    if is_url(path):
+        return _url_state(path) in ("missing", "remains")
+    return not path.exists() or (path.is_dir() and not any(path.iterdir()))
+
+
+def _url_state(url: str) -> str:
+    """What is at `url`: "store" (a root zarr.json), "missing" (nothing, or an empty directory),
+    "remains" (objects of this layout but no root zarr.json) or "other"."""
+    fs, root = url_fs(url)
+    if fs.isfile(f"{root}/{ROOT_METADATA}"):
+        return "store"
+    if not fs.exists(root):
+        return "missing"
+    if not fs.isdir(root):
+        return "other"
+    found = [name.removeprefix(f"{root}/") for name in fs.find(root)]
+    if not found:
+        return "missing"
+    return "remains" if all(_in_layout(key) for key in found) else "other"
+
+
+def _in_layout(key: str) -> bool:
+    """Whether a store key is a group, array or chunk object of this layout (the root zarr.json aside)."""
+    if key in (f"{keys.DATA_GROUP}/{ROOT_METADATA}", f"{keys.META_GROUP}/{ROOT_METADATA}"):
+        return True
+    return any(key == f"{name}/{ROOT_METADATA}" or key.startswith(f"{name}/c/") for name in array_names())
+
+
+def remove_dataset(path: str | Path) -> None:
     """Delete the dataset at `path` (for --overwrite): renamed aside first, so a kill midway leaves
-    either the old dataset or nothing at the path. Refuses anything that is not a zarr store."""
+    either the old dataset or nothing at the path (at a URL, see the module docstring). Refuses
+    anything that is not a zarr store."""
+    path = as_location(path)
+    if is_url(path):
+        _remove_url(path)
+        return
     if not path.exists():
         return
     if path.is_dir() and not any(path.iterdir()):
@@ -174,14 +127,50 @@ def remove_dataset(path: Path) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
+def _remove_url(url: str) -> None:
+    state = _url_state(url)
+    if state == "missing":
+        return
+    if state == "other":
+        raise DatasetError(f"{url}: exists and is not a zarr store; refusing to overwrite it")
+    fs, root = url_fs(url)
+    if state == "store":
+        fs.rm_file(f"{root}/{ROOT_METADATA}")  # first: a kill midway then leaves remains, not a broken dataset
+    fs.rm(root, recursive=True)
+
+
+def _build_layout(group: zarr.Group, attrs: dict) -> None:
+    """Every group and empty array of the layout in `group`, then its root `attrs`."""
+    data, meta = group.create_group(keys.DATA_GROUP), group.create_group(keys.META_GROUP)
+    for key, (tail, dtype) in keys.DATA_SPECS.items():
+        data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
+    for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
+        meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
+    group.attrs.update(attrs)
+
+
+def _create_at_url(url: str, attrs: dict) -> None:
+    """The empty store, built in memory, copied to `url` with the root zarr.json written last."""
+    objects = {}
+    _build_layout(zarr.open_group(MemoryStore(objects), mode="w-", zarr_format=3), attrs)
+    fs, root = url_fs(url)
+    if fs.exists(root) and fs.find(root):
+        log.info("%s: deleting what a killed creation or removal left", url)
+        fs.rm(root, recursive=True)
+    top = objects.pop(ROOT_METADATA)
+    fs.pipe({f"{root}/{key}": buf.to_bytes() for key, buf in objects.items()})
+    fs.pipe_file(f"{root}/{ROOT_METADATA}", top.to_bytes())
+
+
 class StoreWriter:
     """Appends committed episodes to a store; `create` or `open` it, then `append` and `close`."""
 
-    def __init__(self, path: Path, group: zarr.Group, attrs: dict, lock_fd: int) -> None:
+    def __init__(self, path: str | Path, group: zarr.Group, attrs: dict, lock_fd: int | None) -> None:
         self.path = path
         self._group = group
         self._attrs = attrs
-        self._lock_fd = lock_fd
+        self._lock_fd = lock_fd  # None at a URL, which has no lock
+        self._closed = False
         self._arrays = open_arrays(path, group, attrs["commit"])
         self.num_episodes = attrs["commit"]["num_episodes"]
         self.num_frames = attrs["commit"]["num_frames"]
@@ -189,31 +178,28 @@ class StoreWriter:
     # --- opening ---------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, attrs: dict) -> StoreWriter:
-        """A new empty store at `path` (which must not exist, or be an empty directory) with root
-        `attrs` (format, schema and commit are filled in)."""
-        path = Path(path)
-        if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+        """A new empty store at `path` (which must be vacant, see `is_vacant`) with root `attrs`
+        (format, schema and commit are filled in)."""
+        path = as_location(path)
+        if not is_vacant(path):
             raise DatasetError(f"{path}: exists and is not empty; refusing to create a dataset there")
+        full = {
+            "format": keys.FORMAT,
+            "schema_version": keys.SCHEMA_VERSION,
+            "alignment": keys.ALIGNMENT,
+            **attrs,
+            "commit": {"num_episodes": 0, "num_frames": 0},
+        }
+        if is_url(path):
+            _create_at_url(path, full)
+            return cls.open(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         for tag in ("creating", "trash"):  # left by a kill while creating or overwriting
             for stale in path.parent.glob(f".{path.name}.{tag}-*"):
                 shutil.rmtree(stale, ignore_errors=True)
         tmp = _sibling(path, "creating")
         try:
-            group = zarr.open_group(str(tmp), mode="w-", zarr_format=3)
-            data, meta = group.create_group(keys.DATA_GROUP), group.create_group(keys.META_GROUP)
-            for key, (tail, dtype) in keys.DATA_SPECS.items():
-                data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
-            for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
-                meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
-            full = {
-                "format": keys.FORMAT,
-                "schema_version": keys.SCHEMA_VERSION,
-                "alignment": keys.ALIGNMENT,
-                **attrs,
-                "commit": {"num_episodes": 0, "num_frames": 0},
-            }
-            group.attrs.update(full)
+            _build_layout(zarr.open_group(str(tmp), mode="w-", zarr_format=3), full)
             os.replace(tmp, path)  # replaces an empty directory at path, too
         except BaseException:
             shutil.rmtree(tmp, ignore_errors=True)
@@ -222,16 +208,20 @@ class StoreWriter:
 
     @classmethod
     def open(cls, path: str | Path) -> StoreWriter:
-        """Open an existing store for appending: lock it, check it, cut it back to its commit."""
-        path = Path(path)
-        open_group(path, mode="r")  # a missing or foreign path is reported before locking it
-        fd = _lock(path)
+        """Open an existing store for appending: lock it (not at a URL), check it, cut it back to its
+        commit."""
+        path = as_location(path)
+        fd = None
+        if not is_url(path):
+            open_group(path, mode="r")  # a missing or foreign path is reported before locking it
+            fd = _lock(path)
         try:
             group, attrs = open_group(path, mode="r+")
             writer = cls(path, group, attrs, fd)
             writer._discard_uncommitted()
         except BaseException:
-            os.close(fd)
+            if fd is not None:
+                os.close(fd)
             raise
         return writer
 
@@ -244,8 +234,9 @@ class StoreWriter:
         self.trim()
         if cut:
             log.info("%s: cut %d arrays back to the last commit", self.path, len(cut))
-        for partial in self.path.rglob("*.partial"):
-            partial.unlink(missing_ok=True)
+        if not is_url(self.path):  # zarr's fsspec store writes whole objects, no temp files
+            for partial in self.path.rglob("*.partial"):
+                partial.unlink(missing_ok=True)
 
     # --- attributes ------------------------------------------------------------------------------
     @property
@@ -347,12 +338,14 @@ class StoreWriter:
 
     def close(self) -> None:
         """Trim the arrays and release the lock."""
-        if self._lock_fd is not None:
+        if not self._closed:
+            self._closed = True
             try:
                 self.trim()
             finally:
-                os.close(self._lock_fd)
-                self._lock_fd = None
+                if self._lock_fd is not None:
+                    os.close(self._lock_fd)
+                    self._lock_fd = None
 
     def __enter__(self) -> StoreWriter:
         return self

@@ -2,7 +2,8 @@
 
 Frames, line sensors, measured and commanded wheel velocities, labels, the track and the driven path
 in 2D, laid out by `viz.dataset_view.dataset_blueprint`. The default sink writes
-`PATH.episode<I>.rrd` next to the dataset (open it with `rerun FILE`); `--rerun spawn` opens a viewer.
+`PATH.episode<I>.rrd` next to the dataset (for a URL, in the current directory; open it with
+`rerun FILE`); `--rerun spawn` opens a viewer.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import tyro
 from collect import keys
 from collect.dataset import open_dataset
 from collect.errors import DatasetError
+from collect.location import is_url
 from collect.parsing import parse
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode
@@ -36,7 +38,8 @@ class ViewConfig:
     episode: int = 0
     """Episode index (see linetracer-inspect for what each one is)."""
     rerun: str = "file"
-    """Rerun sink: file [PATH] (default PATH.episode<I>.rrd next to the dataset), spawn, connect [ADDR]."""
+    """Rerun sink: file [PATH] (default PATH.episode<I>.rrd next to the dataset, or in the current directory
+    for a URL), spawn, connect [ADDR]."""
 
 
 def run(cfg: ViewConfig) -> Path | None:
@@ -47,7 +50,9 @@ def run(cfg: ViewConfig) -> Path | None:
     ep = dataset.episode(cfg.episode)
     track = make_track(info["track"], seed=max(info["track_seed"], 0))
     camera, car = CameraSpec(), CarSpec()
-    default_path = Path(str(cfg.path).rstrip("/") + f".episode{cfg.episode}.rrd")
+    stem = str(cfg.path).rstrip("/")
+    stem = stem.rsplit("/", 1)[-1] if is_url(stem) else stem  # a URL is no local directory to write beside
+    default_path = Path(f"{stem}.episode{cfg.episode}.rrd")
     sink = open_recording(f"{PROG}", cfg.rerun, default_path if cfg.rerun.split()[0] == "file" else None,
                           dataset_blueprint(with_labels=True))
     try:
