@@ -67,52 +67,48 @@ class SegmentGrid:
     def segment_count(self) -> int:
         return len(self._segments)
 
-    def _file_segments(self, cell_m: float, reach_m: float) -> dict[int, tuple]:
-        half_diag = cell_m * math.sqrt(0.5)
-        dilate = reach_m + 2 * half_diag
+    def _file_segments(self, cell_m: float, reach_m: float) -> dict[int, tuple | None]:
+        """Set up the grid; each cell's candidates are filed on its first lookup (`_file_cell`): the car
+        visits a thin band of cells, and filing every cell of the track's box up front cost most of an
+        env's first reset (a million cell-segment pairs on the junction track)."""
+        self._half_diag = cell_m * math.sqrt(0.5)
+        self._reach_m = reach_m
+        self._cell_m = cell_m
+        dilate = reach_m + 2 * self._half_diag
         end = self._a + self._d
         lo = np.minimum(self._a, end) - dilate  # (S, 2)
         hi = np.maximum(self._a, end) + dilate
         self._x0, self._y0 = lo.min(axis=0).tolist()
         inv = self._inv_cell
-        i_lo = np.floor((lo - (self._x0, self._y0)) * inv).astype(np.intp)  # (S, 2)
-        i_hi = np.floor((hi - (self._x0, self._y0)) * inv).astype(np.intp)
-        self._nx = int(i_hi[:, 0].max()) + 1
-        self._ny = int(i_hi[:, 1].max()) + 1
-        # Every (cell, segment) pair whose dilated bounding box covers the cell.
-        cell_ids, seg_ids = [], []
-        for k, ((ix0, iy0), (ix1, iy1)) in enumerate(zip(i_lo.tolist(), i_hi.tolist())):
-            ii, jj = np.meshgrid(np.arange(ix0, ix1 + 1), np.arange(iy0, iy1 + 1))
-            ids = (jj * self._nx + ii).ravel()
-            cell_ids.append(ids)
-            seg_ids.append(np.full(ids.size, k))
-        cell = np.concatenate(cell_ids)  # (P,)
-        seg = np.concatenate(seg_ids)  # (P,)
-        centre = np.stack([self._x0 + (cell % self._nx + 0.5) * cell_m,
-                           self._y0 + (cell // self._nx + 0.5) * cell_m], axis=1)  # (P, 2)
-        rel = centre - self._a[seg]  # (P, 2)
-        d = self._d[seg]
-        u = np.clip(np.einsum("ij,ij->i", rel, d) / self._len2[seg], 0.0, 1.0)
+        self._i_lo = np.floor((lo - (self._x0, self._y0)) * inv).astype(np.intp)  # (S, 2)
+        self._i_hi = np.floor((hi - (self._x0, self._y0)) * inv).astype(np.intp)
+        self._nx = int(self._i_hi[:, 0].max()) + 1
+        self._ny = int(self._i_hi[:, 1].max()) + 1
+        return {}
+
+    def _file_cell(self, ix: int, iy: int) -> tuple | None:
+        """The candidates of cell (ix, iy), nearest first, with a squared lower bound on each one's distance
+        from any point of the cell; None when no segment is within reach (the full search answers)."""
+        # The segments whose bounding box, dilated by the reach and the cell's diagonal, covers the cell.
+        covers = np.flatnonzero((self._i_lo[:, 0] <= ix) & (ix <= self._i_hi[:, 0])
+                                & (self._i_lo[:, 1] <= iy) & (iy <= self._i_hi[:, 1]))  # (P,)
+        if not len(covers):
+            return None
+        centre = np.array((self._x0 + (ix + 0.5) * self._cell_m, self._y0 + (iy + 0.5) * self._cell_m))
+        rel = centre - self._a[covers]  # (P, 2)
+        d = self._d[covers]
+        u = np.clip(np.einsum("ij,ij->i", rel, d) / self._len2[covers], 0.0, 1.0)
         dist = np.linalg.norm(rel - u[:, None] * d, axis=1)  # (P,) centre to segment
-        order = np.argsort(cell, kind="stable")
-        cell, seg, dist = cell[order], seg[order], dist[order]
-        starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])  # (C,)
-        dmin = np.minimum.reduceat(dist, starts)  # (C,)
-        dmin_pair = np.repeat(dmin, np.diff(np.r_[starts, len(cell)]))
-        keep = (dist <= dmin_pair + 2 * half_diag) & (dmin_pair <= reach_m)
-        cell, seg, dist = cell[keep], seg[keep], dist[keep]
-        order = np.lexsort((seg, dist, cell))  # by cell, then nearest first, ties in track order
-        cell, seg, dist = cell[order], seg[order], dist[order]
-        # Squared lower bound on a candidate's distance from any point of the cell: once it exceeds
-        # the best squared distance found, no later (farther) candidate can win.
-        bound2 = (np.maximum(dist - half_diag - 1e-9, 0.0) ** 2).tolist()  # 1 nm below: rounding-safe
-        starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]])
-        ends = np.r_[starts[1:], len(cell)]
-        segments, seg = self._segments, seg.tolist()
-        return {
-            c: (tuple(bound2[i:j]), tuple([segments[k] for k in seg[i:j]]))
-            for c, i, j in zip(cell[starts].tolist(), starts.tolist(), ends.tolist())
-        }
+        dmin = float(dist.min())
+        if dmin > self._reach_m:
+            return None
+        keep = dist <= dmin + 2 * self._half_diag  # a farther one cannot be nearest anywhere in the cell
+        seg, dist = covers[keep], dist[keep]
+        order = np.lexsort((seg, dist))  # nearest first, ties in track order
+        seg, dist = seg[order], dist[order]
+        # Once a candidate's bound exceeds the best squared distance found, no later one can win.
+        bound2 = (np.maximum(dist - self._half_diag - 1e-9, 0.0) ** 2).tolist()  # 1 nm below: rounding-safe
+        return tuple(bound2), tuple(self._segments[k] for k in seg.tolist())
 
     def nearest(self, x_m: float, y_m: float) -> tuple[int, float, float]:
         """(line index in `track.lines`, arc length s_m along it, signed distance, + = left of the line)."""
@@ -120,7 +116,12 @@ class SegmentGrid:
         fy = (y_m - self._y0) * self._inv_cell
         cell = None
         if 0.0 <= fx < self._nx and 0.0 <= fy < self._ny:
-            cell = self._cells.get(int(fy) * self._nx + int(fx))
+            ix, iy = int(fx), int(fy)
+            key = iy * self._nx + ix
+            try:
+                cell = self._cells[key]
+            except KeyError:
+                cell = self._cells[key] = self._file_cell(ix, iy)
         if cell is None:
             return self._nearest_all(x_m, y_m)
         best, best_k = math.inf, -1
