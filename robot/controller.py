@@ -111,6 +111,7 @@ class LineFollower:
         cam = self.camera
         self._pow = 1 << np.arange(cam.cols)  # (W,) bit weights of a row code
         self._table = [tuple(row) for row in _row_table(cam.cols).tolist()]  # 2^W rows of 5
+        self._single_run = frozenset(code for code, row in enumerate(self._table) if row[2] <= 1)  # no fork
         foot = cam.footprint_car(cam.mount_m[2] + self.car.wheel_radius_m)  # (H, W, 2)
         # Along an image row the floor point moves linearly with the column: y = a_r + b_r * c.
         self._row_x = foot[:, :, 0].mean(axis=1).tolist()  # (H,) forward distance of each row
@@ -151,12 +152,13 @@ class LineFollower:
         few Python scalar operations (cheaper than numpy on 8 values).
         """
         cfg, st = self.config, self.state
-        rows = [self._table[code] for code in (image @ self._pow).tolist()]  # per row (on, colsum, runs, l, r)
+        codes = (image @ self._pow).tolist()  # (H,) one bit per pixel
+        rows = list(map(self._table.__getitem__, codes))  # per row (on, colsum, runs, l, r)
         dv, dw = self._explore()
-        if not any(row[0] for row in rows):
+        if not any(codes):
             return self._lost(line_sensors, dv)
         st.line_lost_steps = 0
-        st.at_fork = any(row[2] > 1 for row in rows)
+        st.at_fork = not self._single_run.issuperset(codes)
         if st.at_fork:
             if st.branch_age >= cfg.branch_memory_steps:
                 st.branch = self._choose_branch()
