@@ -70,18 +70,20 @@ def _time_env(env: gym.Env, policy: ControllerPolicy, cfg: EnvBenchConfig) -> fl
     return (time.process_time() - start) / cfg.steps
 
 
-def _time_lookups(track, poses: list) -> tuple[float, float]:
+def _time_lookups(track, poses: list) -> tuple[float, float, float]:
     index = TrackIndex(track)
     points = [(float(p[0]), float(p[1])) for p in poses]
     start = time.process_time()
     for xy in points:
         track.locate(xy)
     full = (time.process_time() - start) / len(points)
-    start = time.process_time()
-    for x, y in points:
-        index.locate(x, y)
-    grid = (time.process_time() - start) / len(points)
-    return full, grid
+    passes = []
+    for _ in range(2):  # the first pass files the cells it visits (TrackIndex builds them lazily)
+        start = time.process_time()
+        for x, y in points:
+            index.locate(x, y)
+        passes.append((time.process_time() - start) / len(points))
+    return full, *passes
 
 
 def run(cfg: EnvBenchConfig) -> list[tuple[str, float, float]]:
@@ -108,13 +110,14 @@ def run(cfg: EnvBenchConfig) -> list[tuple[str, float, float]]:
     finally:
         raw_sim.close()
         made.close()
-    full, grid = _time_lookups(track, poses)
+    full, cold, warm = _time_lookups(track, poses)
     rows = [("raw control step (Simulator.step + observe + LineFollower.act)", times["raw"]),
             ("env.step via gymnasium.make + ControllerPolicy", times["make"]),
             ("env.unwrapped.step + ControllerPolicy", times["unwrapped"])]
     return [(name, min(t), statistics.median(t)) for name, t in rows] + [
         ("Track.locate (full search), per call", full, full),
-        ("TrackIndex.locate (the env's grid), per call", grid, grid),
+        ("TrackIndex.locate (the env's grid), per call, first pass over a drive (files its cells)", cold, cold),
+        ("TrackIndex.locate, per call, the same drive again", warm, warm),
     ]
 
 

@@ -13,19 +13,50 @@ import subprocess
 import sys
 import tempfile
 import time
+from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
 from train.config import TrainConfig
+from train.rerun_log import TrainingLogger
 from train.evaluate import EvalConfig
 from train.evaluate import run as evaluate
 from train.trainer import run as train
 
 
+@contextmanager
+def _timed_logging():
+    """Accumulate the wall time spent inside TrainingLogger's calls (opening the sink included) in [0]."""
+    spent = [0.0]
+    names = ("log_train", "log_validation", "log_sequence", "close")
+    originals = {name: getattr(TrainingLogger, name) for name in names}
+    original_open = TrainingLogger.open.__func__
+
+    def timed(fn):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[0] += time.perf_counter() - t0
+        return wrapper
+
+    for name, fn in originals.items():
+        setattr(TrainingLogger, name, timed(fn))
+    TrainingLogger.open = classmethod(timed(original_open))
+    try:
+        yield spent
+    finally:
+        for name, fn in originals.items():
+            setattr(TrainingLogger, name, fn)
+        TrainingLogger.open = classmethod(original_open)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="linetracer-bench train", description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=None, help="dataset to use (default: collect a small one)")
-    parser.add_argument("--steps", type=int, default=200, help="training steps per timed run")
+    parser.add_argument("--steps", type=int, default=500, help="training steps per timed run")
+    parser.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per row (best is kept)")
     parser.add_argument("--log-every", type=int, default=500, help="as linetracer-train --log-every")
     parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args(argv)
@@ -38,13 +69,23 @@ def main(argv: list[str] | None = None) -> int:
                             "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
         base = TrainConfig(data=data, out=tmp / "none", steps=args.steps, rerun="none", progress=False,
                            threads=args.threads, eval_every=max(args.steps // 2, 1), log_every=args.log_every)
-        rows = []
-        for label, cfg in (("no logging", base),
-                           ("Rerun file, default interval", replace(base, out=tmp / "file", rerun="file"))):
-            result = train(cfg)  # result.seconds: the training loop alone, logging included
-            rows.append((label, result.seconds, result.sequences_per_s))
+        configs = (("no logging", base),
+                   ("Rerun file, default interval", replace(base, out=tmp / "file", rerun="file")))
+        best: dict[str, tuple[float, float]] = {}
+        logging_s = []
+        # Interleaved repeats, best of each: one run of each is at the mercy of whatever else the machine does.
+        for repeat in range(args.repeats):
+            for label, cfg in configs:
+                run_cfg = replace(cfg, out=Path(f"{cfg.out}-{repeat}"))
+                with _timed_logging() as spent:
+                    result = train(run_cfg)  # result.seconds: the training loop alone, logging included
+                if cfg.rerun != "none":
+                    logging_s.append(spent[0] / result.seconds)
+                if label not in best or result.seconds < best[label][0]:
+                    best[label] = (result.seconds, result.sequences_per_s)
+        rows = [(label, *best[label]) for label, _ in configs]
         t0 = time.perf_counter()
-        report = evaluate(EvalConfig(checkpoint=tmp / "none", data=data, out=tmp / "eval.json", threads=args.threads))
+        report = evaluate(EvalConfig(checkpoint=tmp / "none-0", data=data, out=tmp / "eval.json", threads=args.threads))
         eval_s = time.perf_counter() - t0
     print(f"{args.steps} steps of batch {base.batch} x {base.window} frames, {args.threads} threads\n")
     print("| training | loop s | sequences/s | frames/s |")
@@ -52,7 +93,9 @@ def main(argv: list[str] | None = None) -> int:
     for label, wall, seqs in rows:
         print(f"| {label} | {wall:.1f} | {seqs:.1f} | {seqs * base.window:.0f} |")
     cost = rows[1][1] / rows[0][1] - 1
-    print(f"\nRerun logging cost: {cost:+.1%} of training time (goal < 5%)")
+    print(f"\nRerun logging cost: {cost:+.1%} of training time, best of {args.repeats} interleaved runs each; "
+          f"time spent inside the logging calls: {min(logging_s):.1%} to {max(logging_s):.1%} of the loop "
+          "(goal < 5%)")
     frames = sum(m["frames"]["scored"] for m in report["models"].values())
     print(f"evaluation: {frames} scored frames over {len(report['models'])} models (with rollouts) in {eval_s:.1f} s "
           f"= {frames / eval_s:.0f} frames/s")
