@@ -12,7 +12,7 @@ DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
 MAX_WORKERS = 64
 
 # Fields that say where and how to record, not what: they never make two datasets differ.
-_RUNTIME_FIELDS = ("out", "workers", "backend", "ray_address", "append", "overwrite", "progress")
+_RUNTIME_FIELDS = ("out", "workers", "backend", "ray_address", "commit_interval_s", "append", "overwrite", "progress")
 BACKENDS = ("process", "ray")
 
 
@@ -45,6 +45,10 @@ class CollectConfig:
     ray_address: str | None = None
     """With --backend ray: the cluster to join ("auto", or host:port); by default a local Ray instance with
     --workers CPUs is started and stopped."""
+    commit_interval_s: float = 1.0
+    """Finished episodes are committed together at most this often (or once they hold 4096 frames): a
+    commit costs the writer tens of ms whatever its size. A crash loses at most this much finished work
+    (a rerun records it again); 0 commits every episode as soon as it is in order."""
     start: Literal["default", "random"] = "default"
     """Where the car starts: the track's start pose, or a random pose on the line."""
     track_seed: int | None = None
@@ -81,6 +85,8 @@ class CollectConfig:
                 raise ValueError(f"CollectConfig.{name} must be an integer >= {low}, got {value!r}")
         if self.workers > MAX_WORKERS:
             raise ValueError(f"CollectConfig.workers must be <= {MAX_WORKERS}, got {self.workers}")
+        if not (math.isfinite(self.commit_interval_s) and self.commit_interval_s >= 0):
+            raise ValueError(f"CollectConfig.commit_interval_s must be >= 0, got {self.commit_interval_s}")
         if self.backend not in BACKENDS:
             raise ValueError(f"CollectConfig.backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         if self.backend == "ray" and self.workers < 1:

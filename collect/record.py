@@ -53,38 +53,26 @@ def record_episode(task: EpisodeTask) -> EpisodeRecord:
     junction_names = tuple(j.name for j in env.track.junctions)
     junction_index = {name: i for i, name in enumerate(junction_names)}
 
-    n = task.steps
-    image = np.empty((n, *keys.IMAGE_SHAPE), dtype=np.uint8)
-    sensors = np.empty((n, 3), dtype=np.uint8)
-    wheel = np.empty((n, 2), dtype=np.float32)
-    pose = np.empty((n, 3), dtype=np.float64)
-    action = np.empty((n, 2), dtype=np.float32)
-    stamp = np.empty(n, dtype=np.float64)
-    line = np.empty(n, dtype=np.int16)
-    junction = np.empty(n, dtype=np.int16)
-    at_fork = np.empty(n, dtype=np.bool_)
-    branch = np.empty(n, dtype=np.int8)
-    cross = np.empty(n, dtype=np.float32)
-    lost = np.empty(n, dtype=np.bool_)
-
-    steps = 0
-    for k in range(n):
-        image[k] = obs["image"]  # copied at once: the env may reuse its buffers
-        sensors[k] = obs["line_sensors"]
-        wheel[k] = obs["wheel_velocity"]
-        pose[k] = info["pose"]
-        stamp[k] = info["sim_time_s"]
-        line[k] = line_index[info["line"]]
-        junction[k] = junction_index.get(info["junction"], keys.NO_JUNCTION)
-        cross[k] = info["cross_track_m"]
-        lost[k] = info["line_lost_s"] > 0
+    # Per step, references and Python scalars appended to lists (the env returns new arrays every step),
+    # stacked once at the end: item assignment into preallocated arrays cost ~8 us a step.
+    image, sensors, wheel, pose, action, stamp = [], [], [], [], [], []
+    line, junction, at_fork, branch, cross, lost = [], [], [], [], [], []
+    for _ in range(task.steps):
+        image.append(obs["image"])
+        sensors.append(obs["line_sensors"])
+        wheel.append(obs["wheel_velocity"])
+        pose.append(info["pose"])
+        stamp.append(info["sim_time_s"])
+        line.append(line_index[info["line"]])
+        junction.append(junction_index.get(info["junction"], keys.NO_JUNCTION))
+        cross.append(info["cross_track_m"])
+        lost.append(info["line_lost_s"] > 0)
         act = policy(obs)
         state = follower.state  # after act(): the fork flag and branch choice behind this command
-        at_fork[k] = state.at_fork
-        branch[k] = _BRANCH_INDEX[state.branch]
+        at_fork.append(state.at_fork)
+        branch.append(_BRANCH_INDEX[state.branch])
         obs, _, terminated, _, info = env.step(act)
-        action[k] = info["command"]
-        steps = k + 1
+        action.append(info["command"])
         if terminated:
             break
 
@@ -94,7 +82,7 @@ def record_episode(task: EpisodeTask) -> EpisodeRecord:
         keys.LABEL_AT_FORK: at_fork, keys.LABEL_BRANCH_CHOICE: branch, keys.LABEL_CROSS_TRACK: cross,
         keys.LABEL_LINE_LOST: lost,
     }
-    data = {key: values[:steps] for key, values in columns.items()}  # (T, ...)
+    data = {key: np.asarray(values, dtype=keys.DATA_SPECS[key][1]) for key, values in columns.items()}  # (T, ...)
     lost_starts = int(np.count_nonzero(np.diff(data[keys.LABEL_LINE_LOST].astype(np.int8), prepend=0) == 1))
     return EpisodeRecord(
         variant=task.variant, track=env.track.name, seed=task.seed, track_seed=task.track_seed, data=data,

@@ -34,6 +34,10 @@ log = logging.getLogger(__name__)
 
 Recorder = Callable[[EpisodeTask], EpisodeRecord]
 
+COMMIT_FRAMES = 4096
+"""Episodes are committed together once they hold this many frames or `CollectConfig.commit_interval_s`
+has passed since the last commit."""
+
 
 def initial_vocab() -> dict[str, list[str]]:
     from robot import BRANCHES, TRACK_NAMES
@@ -135,15 +139,35 @@ def _record(cfg: CollectConfig, recorder: Recorder) -> dict:
                      writer.path, writer.num_episodes, planned(runs), len(todo))
         bar = tqdm(total=planned(runs), initial=writer.num_episodes, unit="episode", desc="collect",
                    disable=not cfg.progress or not todo, dynamic_ncols=True)
+        pending: list[EpisodeRecord] = []
+        last_commit = time.perf_counter()
+
+        def commit() -> None:
+            nonlocal commits, last_commit
+            records = pending[:]
+            pending.clear()  # a failing append is not retried by the flush below
+            writer.append(records)
+            commits += 1
+            last_commit = time.perf_counter()
+
         with bar:
-            for batch in _checked(record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address), todo):
-                writer.append(batch)
-                frames += sum(len(r) for r in batch)
-                commits += 1
-                if first is None:  # what setup (spawning, building tracks) cost, for the benchmark
-                    first = (time.perf_counter() - t0, frames)
-                bar.set_postfix(frames_per_s=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}", refresh=False)
-                bar.update(len(batch))
+            try:
+                for batch in _checked(record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address),
+                                      todo):
+                    pending.extend(batch)
+                    frames += sum(len(r) for r in batch)
+                    if first is None:  # what setup (spawning, building tracks) cost, for the benchmark
+                        first = (time.perf_counter() - t0, frames)
+                    # A commit costs tens of ms of the writer's CPU whatever its size: gather episodes
+                    # into commits of COMMIT_FRAMES or commit_interval_s, whichever comes first.
+                    if (sum(len(r) for r in pending) >= COMMIT_FRAMES
+                            or time.perf_counter() - last_commit >= cfg.commit_interval_s):
+                        commit()
+                    bar.set_postfix(frames_per_s=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}", refresh=False)
+                    bar.update(len(batch))
+            finally:
+                if pending:  # also when an episode failed: the ones recorded before it are kept
+                    commit()
     return {
         "episodes": len(todo), "frames": frames, "commits": commits, "seconds": round(time.perf_counter() - t0, 3),
         "first_commit": {"seconds": round(first[0], 3), "frames": first[1]} if first else None,

@@ -9,6 +9,7 @@ ego-motion vary independently of the image.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 
@@ -20,8 +21,10 @@ from robot.sensors import CameraSpec
 BRANCHES = ("left", "right", "straight")
 
 
-def _row_table(cols: int) -> np.ndarray:
-    """For every row bit pattern: (pixels on, column sum, runs, leftmost run centre, rightmost run centre)."""
+@functools.lru_cache(maxsize=4)
+def _row_table(cols: int) -> list[tuple]:
+    """For every row bit pattern: (pixels on, column sum, runs, leftmost run centre, rightmost run centre).
+    Built once per process and width (every env's controller shares it; do not modify)."""
     table = np.zeros((1 << cols, 5))
     for code in range(1 << cols):
         bits = [(code >> c) & 1 for c in range(cols)]
@@ -35,7 +38,7 @@ def _row_table(cols: int) -> np.ndarray:
         on = sum(bits)
         table[code] = (on, sum(c for c, b in enumerate(bits) if b), len(runs),
                        runs[0] if runs else 0.0, runs[-1] if runs else 0.0)
-    return table
+    return [tuple(row) for row in table.tolist()]
 
 
 @dataclass(frozen=True)
@@ -110,7 +113,7 @@ class LineFollower:
         self.camera = camera or CameraSpec()
         cam = self.camera
         self._pow = 1 << np.arange(cam.cols)  # (W,) bit weights of a row code
-        self._table = [tuple(row) for row in _row_table(cam.cols).tolist()]  # 2^W rows of 5
+        self._table = _row_table(cam.cols)  # 2^W rows of 5
         self._single_run = frozenset(code for code, row in enumerate(self._table) if row[2] <= 1)  # no fork
         foot = cam.footprint_car(cam.mount_m[2] + self.car.wheel_radius_m)  # (H, W, 2)
         # Along an image row the floor point moves linearly with the column: y = a_r + b_r * c.

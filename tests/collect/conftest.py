@@ -12,7 +12,7 @@ from tests.collect.fake import fake_record
 
 def fake_config(path: Path, **overrides) -> CollectConfig:
     fields = dict(out=str(path), variants="base,junction,random", episodes=3, steps=40, seed=5, workers=0,
-                  progress=False)
+                  progress=False, commit_interval_s=0.0)  # a commit per episode: the storage tests count them
     fields.update(overrides)
     return CollectConfig(**fields)
 

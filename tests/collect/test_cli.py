@@ -32,7 +32,7 @@ def _committed(path: Path) -> int:
 def _collect_cmd(path: Path, workers: int) -> list[str]:
     return [sys.executable, "-m", "collect.cli", "--out", str(path), "--variants", REAL["variants"],
             "--episodes", str(REAL["episodes"]), "--steps", str(REAL["steps"]), "--seed", str(REAL["seed"]),
-            "--workers", str(workers), "--no-progress"]
+            "--workers", str(workers), "--no-progress", "--commit-interval-s", "0"]  # a commit per episode
 
 
 def _error_lines(stderr: str) -> list[str]:
