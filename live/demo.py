@@ -1,7 +1,7 @@
 """`linetracer-demo`: the whole pipeline on embedded defaults, in a few minutes on 2 CPU cores.
 
 1. collect a small dataset over base, its three variants and the junction track;
-2. train MT-AFA-PredNet (residual head, and the paper's direct head for comparison) and the baselines
+2. train MT-AFA-PredNet (the paper's direct head, and the residual head for comparison) and the baselines
    (PredNet without action, LSTM, LSTM with action) briefly;
 3. evaluate them on the held-out episodes against copy-last-frame;
 4. run the closed loop on the junction track with MT-AFA-PredNet predicting online;
@@ -33,7 +33,7 @@ DEMO_VARIANTS = "base,variant1,variant2,variant3,junction"
 # (run directory, --model, --head): what the demo trains, MT-AFA-PredNet first.
 DEMO_RUNS = (
     ("mtafa", "mtafa", ""),
-    ("mtafa_direct", "mtafa", "direct"),
+    ("mtafa_residual", "mtafa", "residual"),
     ("prednet", "prednet", ""),
     ("lstm", "lstm", ""),
     ("lstm_action", "lstm_action", ""),
@@ -50,8 +50,8 @@ class DemoConfig:
     """Episodes per variant (five variants)."""
     steps: int = 750
     """Control steps per episode (15 s)."""
-    train_steps: int = 500
-    """Optimizer steps per model."""
+    train_steps: int = 1000
+    """Optimizer steps per model (a third of linetracer-train's default: the demo must stay short)."""
     live_steps: int = 1500
     """Closed-loop steps on the junction track (30 s of driving)."""
     seed: int = 0

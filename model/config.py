@@ -41,11 +41,12 @@ class ModelConfig:
     use_action: bool = True
     """False: the N units are mixed with equal weights, independent of the action (with num_units = 1,
     the PredNet ablation) and the LSTM baseline ignores the action."""
-    head: str = "residual"
-    """Bottom-layer output (model/interface.py pixel_head): "residual" predicts the last frame plus a learned
-    change, "direct" the paper's f(Conv(R_1)) (Eq 7). Residual is the default: it starts at copy-last-frame,
-    the bar to clear, and learned faster on synthetic lines (bench/model.py --heads); the two were level
-    after 1500 steps there, and a prototype on the robot's frames beat copy-last only with the residual."""
+    head: str = "direct"
+    """Bottom-layer output (model/interface.py pixel_head): "direct", the paper's f(Conv(R_1)) (Eq 7), or
+    "residual", the last frame plus a learned change (it starts at copy-last-frame). Direct is the default:
+    with the squared pixel loss it reached a lower validation MSE than the residual head after 3000 steps
+    (0.00702 vs 0.00746 for MT-AFA-PredNet, and lower for every baseline; assets/model/RECIPE.md). The
+    residual head only won under PredNet's L1 loss, which it kept away from the blank-frame start."""
     pixel_loss: str = "squared"
     """The frame layer's loss term: "squared", the mean of the squared error units E_1 (the next-frame MSE),
     or "absolute", PredNet's mean of E_1 (an L1 loss). Squared is the default: a pixel changes on about 1.5%

@@ -29,7 +29,7 @@ class TrainConfig:
     preset: str = "table1"
     """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1)."""
     head: str = ""
-    """Output head override: residual or direct (empty: the preset's, residual)."""
+    """Output head override: direct or residual (empty: the preset's, direct)."""
     pixel_loss: str = ""
     """Frame-layer loss override: squared (the next-frame MSE) or absolute (PredNet's L1); empty: the
     preset's, squared."""
@@ -82,7 +82,7 @@ class TrainConfig:
         if self.split not in ("episode", "variant"):
             raise ValueError(f"--split must be episode or variant, got {self.split!r}")
         if self.head not in ("", "residual", "direct"):
-            raise ValueError(f"--head must be residual or direct, got {self.head!r}")
+            raise ValueError(f"--head must be direct or residual, got {self.head!r}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.pixel_loss not in ("", "squared", "absolute"):

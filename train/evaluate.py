@@ -229,7 +229,9 @@ def run(cfg: EvalConfig) -> dict:
         models["copy_last"] = {"checkpoint": "(none: no parameters)", "checkpoint_step": 0, "model": "copy_last",
                                **evaluate_model(copy_last, dataset, episode_ids, cfg.horizon, cfg.rollout_every)}
     for path, model, ckpt in entries:
-        label = _label(ckpt["model_name"] + ("" if model.config.head == "residual" else f"[{model.config.head}]"), models)
+        default_head = ModelConfig().head  # a checkpoint with another head is labelled with it
+        label = _label(ckpt["model_name"] + ("" if model.config.head == default_head else f"[{model.config.head}]"),
+                       models)
         log.info("evaluating %s (%s)", label, path)
         models[label] = {"checkpoint": str(path), "checkpoint_step": int(ckpt["step"]), "model": ckpt["model_name"],
                          "model_config": ckpt["model_config"], "trained_on": ckpt["dataset"]["fingerprint"],

@@ -17,7 +17,7 @@ def test_demo_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path, capsys):
         ok, message = verify_rrd(path)
         assert ok, (path, message)
     report = json.loads((out / "eval.json").read_text())
-    assert {"mtafa", "mtafa[direct]", "prednet", "lstm", "lstm_action", "copy_last"} == set(report["models"])
+    assert {"mtafa", "mtafa[residual]", "prednet", "lstm", "lstm_action", "copy_last"} == set(report["models"])
 
 
 def test_demo_refuses_too_few_episodes(capsys):

@@ -138,6 +138,7 @@ def test_short_or_misshaped_sequences_are_clear_errors(name, config):
 
 @pytest.mark.parametrize("name", TRAINABLE)
 def test_untrained_residual_models_copy_the_last_frame(name, config):
+    config = replace(config, head="residual")
     frames, actions = random_sequences(2, 4, config)
     with torch.no_grad():
         predictions = build_model(name, config)(frames, actions).predictions
