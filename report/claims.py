@@ -1,107 +1,23 @@
-"""The six claims of the report: each a function from the data, models and evaluation to a `Claim`.
-
-Verdict rules are fixed here, before any number is seen, and printed with each claim:
-- a comparison over seeds "holds" when every seed goes the claimed way (by at least MIN_EFFECT, 1%),
-  "does not hold" when the mean goes the other way, and is "inconclusive" in between;
-- single-model claims say how many seeds they rest on.
-"""
+"""The six claims of the report: each a function from the data, models and evaluation to a `Claim`
+(verdict rules: `report.context`)."""
 
 from __future__ import annotations
-
-from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 import torch
 
 from collect import keys
-from collect.dataset import Dataset
 from report import analysis, figures
-from report.config import REPORT_VARIANTS, STADIUM_VARIANTS, TAU_PRESETS, ReportConfig
-from train.evaluate import evaluate_model, load_model
+from report.config import REPORT_VARIANTS, STADIUM_VARIANTS, TAU_PRESETS
+from report.context import FAILS, HOLDS, OPEN, Claim, Context, mean_sd, overall, ratio_text, seed_comparison
+from train.evaluate import evaluate_model
 
-HOLDS, FAILS, OPEN = "holds", "does not hold", "inconclusive"
-MIN_EFFECT = 0.01
-"""A ratio must be below 1 - MIN_EFFECT to count as lower: a 0.1% difference is no finding."""
 VARIANT_REGION = (-2.0, -0.5, 1.0, 1.5)  # x0, x1, y0, y1 (section 4.2)
 VARIANT_POINT = (0.0, 0.5)  # where the paper compares the variants' representations
 PLACE_STEPS = (0, 10, 20, 30, 40)  # every 0.2 s for 0.8 s
 DT_S = 0.02
 MODEL_LABELS = {"copy_last": "copy-last-frame", "mtafa": "MT-AFA-PredNet", "prednet": "PredNet (no action)",
                 "lstm": "LSTM", "lstm_action": "LSTM + action"}
-
-
-@dataclass
-class Claim:
-    number: int
-    title: str
-    paper: str
-    verdicts: list[tuple[str, str, str]] = field(default_factory=list)
-    """(statement, verdict, the numbers it rests on)."""
-    body: list[str] = field(default_factory=list)
-    """Markdown: tables, figure links, notes."""
-    numbers: dict = field(default_factory=dict)
-
-
-@dataclass
-class Context:
-    cfg: ReportConfig
-    dataset: Dataset
-    runs: dict[str, Path]
-    evaluation: dict
-    figure_dir: Path
-    _models: dict = field(default_factory=dict)
-    _traces: dict = field(default_factory=dict)
-
-    def run_name(self, model: str, seed: int, preset: str = "table1") -> str:
-        return f"{model}-{preset}-s{seed}"
-
-    def model(self, name: str) -> tuple[torch.nn.Module, dict]:
-        if name not in self._models:
-            self._models[name] = load_model(self.runs[name])
-        return self._models[name]
-
-    def val_episodes(self, name: str, track: str | None = None) -> list[int]:
-        ids = [int(e) for e in self.model(name)[1]["split"]["val"]]
-        return [e for e in ids if track is None or self.dataset.episode_variants[e] == track]
-
-    def train_episodes(self, name: str) -> list[int]:
-        return [int(e) for e in self.model(name)[1]["split"]["train"]]
-
-    def trace(self, name: str, episode: int) -> analysis.Trace:
-        key = (name, episode)
-        if key not in self._traces:
-            self._traces[key] = analysis.trace(self.model(name)[0], self.dataset.episode(episode),
-                                               self.cfg.budget.analysis_steps)
-        return self._traces[key]
-
-    def forget_traces(self) -> None:
-        self._traces.clear()
-
-
-def seed_comparison(ratios: list[float]) -> str:
-    """Verdict on "a < b" from the per-seed ratios a / b: holds when every seed is lower by MIN_EFFECT."""
-    if all(r < 1 - MIN_EFFECT for r in ratios):
-        return HOLDS
-    if float(np.mean(ratios)) >= 1:
-        return FAILS
-    return OPEN
-
-
-def _ratio_text(ratios: list[float]) -> str:
-    return f"{np.mean(ratios):.3f}x (seeds {', '.join(f'{r:.3f}' for r in ratios)})"
-
-
-def _mean_sd(values: list[float], scale: float = 1.0, digits: int = 2) -> str:
-    v = np.asarray(values) * scale
-    return f"{v.mean():.{digits}f} ± {v.std(ddof=1):.{digits}f}" if len(v) > 1 else f"{v.mean():.{digits}f}"
-
-
-def _overall(tracks: dict, metric: str) -> float:
-    """Frame-weighted mean over tracks."""
-    n = np.array([t["frames"]["scored"] for t in tracks.values()], dtype=float)
-    v = np.array([t[metric] for t in tracks.values()])
-    return float((n * v).sum() / n.sum())
 
 
 # --- 1. prediction quality ------------------------------------------------------------------------
@@ -116,7 +32,7 @@ def prediction_quality(ctx: Context) -> Claim:
         for s in seeds:
             entry = ev[ctx.run_name("mtafa" if model == "copy_last" else model, s)]
             tracks = entry["copy_last"] if model == "copy_last" else entry["tracks"]
-            out.append(_overall(tracks, metric) if track is None else tracks[track][metric])
+            out.append(overall(tracks, metric) if track is None else tracks[track][metric])
         return out
 
     tracks = [t for t in REPORT_VARIANTS if t in ev[ctx.run_name("mtafa", seeds[0])]["tracks"]]
@@ -125,7 +41,7 @@ def prediction_quality(ctx: Context) -> Claim:
                        "| track | " + " | ".join(MODEL_LABELS[m] for m in models) + " |",
                        "|---|" + "---:|" * len(models)]
         for track in tracks + [None]:
-            cells = [_mean_sd(per_seed(m, track, metric), scale) for m in models]
+            cells = [mean_sd(per_seed(m, track, metric), scale) for m in models]
             claim.body.append(f"| {track or '**all**'} | " + " | ".join(cells) + " |")
         claim.body.append("")
     ratios = {m: [a / b for a, b in zip(per_seed("mtafa", None, "mse_soft"), per_seed(m, None, "mse_soft"))]
@@ -137,11 +53,11 @@ def prediction_quality(ctx: Context) -> Claim:
     if verdict == HOLDS and not lstm_all_tracks:
         verdict = OPEN
     claim.verdicts.append(("MT-AFA-PredNet has a lower error than the LSTM (Table 3)", verdict,
-                           f"MSE ratio {_ratio_text(ratios['lstm'])}; lower mean RMS on "
+                           f"MSE ratio {ratio_text(ratios['lstm'])}; lower mean RMS on "
                            f"{sum(np.mean(r) < 1 for r in rms_lstm)} of {len(tracks)} tracks"))
     for m in ("copy_last", "lstm_action", "prednet"):
         claim.verdicts.append((f"... and than {MODEL_LABELS[m]}", seed_comparison(ratios[m]),
-                               f"MSE ratio {_ratio_text(ratios[m])}"))
+                               f"MSE ratio {ratio_text(ratios[m])}"))
     claim.numbers = {"mse_ratio_to": ratios}
     claim.body.append(_strip(ctx))
     return claim
@@ -192,12 +108,16 @@ def slower_layers(ctx: Context) -> Claim:
     claim.verdicts.append(("the change falls from layer to layer (Table 1 taus)", verdict,
                            f"monotone in {sum(falling)} of {len(seeds)} seeds"))
     top = {p: mean[ctx.run_name("mtafa", seeds[0], p)][-1] for p in TAU_PRESETS}
-    order = top["figures"] < top["table1"] < top["tau1"]
-    reverse = top["figures"] > top["table1"] > top["tau1"]
+    # One seed per preset: the gap between the extremes must exceed twice the seed spread of table1's
+    # top layer, or the order is noise.
+    table1_top = [mean[ctx.run_name("mtafa", s)][-1] for s in seeds]
+    spread = 2 * float(np.std(table1_top, ddof=1)) if len(seeds) > 1 else 0.0
+    order = top["figures"] < top["table1"] < top["tau1"] and top["tau1"] - top["figures"] > spread
+    reverse = top["figures"] > top["table1"] > top["tau1"] and top["figures"] - top["tau1"] > spread
     claim.verdicts.append(("the top layer is slower with a larger tau (figures 2.0 < table1 1.3 < tau1 1.0)",
                            HOLDS if order else FAILS if reverse else OPEN,
                            "top-layer change " + ", ".join(f"{p} {v:.4f}" for p, v in top.items())
-                           + f" (one seed, {seeds[0]})"))
+                           + f" (seed {seeds[0]}); twice the seed spread of table1: {spread:.4f}"))
     claim.numbers = {"layer_change": {k: v.tolist() for k, v in mean.items()}}
     claim.body.append(_unit_images(ctx, names[0]))
     return claim
@@ -403,14 +323,14 @@ def ego_motion(ctx: Context) -> Claim:
                    "over seeds); \"action frozen\" is the same trained MT-AFA-PredNet given each episode's mean "
                    "wheel command at every step:", "", "| model | junction MSE x 1000 |", "|---|---:|"]
     for label, v in values.items():
-        claim.body.append(f"| {label} | {_mean_sd(v, 1000)} |")
+        claim.body.append(f"| {label} | {mean_sd(v, 1000)} |")
     claim.body.append("")
     pairs = (("MT-AFA-PredNet < PredNet without action", "mtafa", "prednet"),
              ("MT-AFA-PredNet < itself with the action frozen", "mtafa", "mtafa, action frozen"),
              ("LSTM + action < LSTM", "lstm_action", "lstm"))
     for statement, a, b in pairs:
         ratios = [x / y for x, y in zip(values[a], values[b])]
-        claim.verdicts.append((statement + " on junction frames", seed_comparison(ratios), f"ratio {_ratio_text(ratios)}"))
+        claim.verdicts.append((statement + " on junction frames", seed_comparison(ratios), f"ratio {ratio_text(ratios)}"))
     claim.numbers = {"junction_mse": values}
     return claim
 

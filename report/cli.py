@@ -22,6 +22,7 @@ import tyro
 
 from collect import open_dataset
 from report import claims as claims_module
+from report.context import Context
 from report.config import ReportConfig
 from report.pipeline import collect_data, evaluate_runs, run_specs, train_models
 from train.checkpoint import package_versions
@@ -47,7 +48,7 @@ def run(cfg: ReportConfig) -> dict:
     dataset = open_dataset(data)
     evaluation = evaluate_runs(cfg, dataset, runs)
     timings["evaluate"] = time.perf_counter() - t0
-    ctx = claims_module.Context(cfg, dataset, runs, evaluation, out / "figures")
+    ctx = Context(cfg, dataset, runs, evaluation, out / "figures")
     results = []
     for make in claims_module.CLAIMS:
         t0 = time.perf_counter()
@@ -82,7 +83,7 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float])
         f"- **Runtime**: {total / 60:.1f} min on {platform.machine()} with {cfg.workers} training processes ("
         + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").",
         f"- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
-        f"- **Verdicts** follow rules fixed in `report/claims.py` before the numbers: a comparison over seeds "
+        f"- **Verdicts** follow rules fixed in `report/context.py` before the numbers: a comparison over seeds "
         "holds when every seed goes the claimed way (a ratio by at least 1%), does not hold when the mean goes the other way, and is "
         "inconclusive in between.",
         "",

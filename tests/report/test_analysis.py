@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from report import analysis
-from report.claims import FAILS, HOLDS, OPEN, seed_comparison
+from report.context import FAILS, HOLDS, OPEN, seed_comparison
 
 
 def test_relative_change_is_zero_for_a_constant_state_and_scales_with_the_step():

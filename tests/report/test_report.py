@@ -6,7 +6,7 @@ import re
 import pytest
 
 from report.cli import main
-from report.claims import FAILS, HOLDS, OPEN
+from report.context import FAILS, HOLDS, OPEN
 from report.pipeline import run_specs
 from report.config import ReportConfig
 
