@@ -107,6 +107,11 @@ def slower_layers(ctx: Context) -> Claim:
     verdict = HOLDS if all(falling) else FAILS if not any(falling) else OPEN
     claim.verdicts.append(("the change falls from layer to layer (Table 1 taus)", verdict,
                            f"monotone in {sum(falling)} of {len(seeds)} seeds"))
+    # The paper's own reading of Figure 7: the top layer "remains steady" compared with the other two.
+    steadiest = [bool(mean[ctx.run_name("mtafa", s)][-1] < mean[ctx.run_name("mtafa", s)][:-1].min()) for s in seeds]
+    claim.verdicts.append(("the top layer changes least (Figure 7's reading)",
+                           HOLDS if all(steadiest) else FAILS if not any(steadiest) else OPEN,
+                           f"in {sum(steadiest)} of {len(seeds)} seeds"))
     top = {p: mean[ctx.run_name("mtafa", seeds[0], p)][-1] for p in TAU_PRESETS}
     # One seed per preset: the gap between the extremes must exceed twice the seed spread of table1's
     # top layer, or the order is noise.

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import platform
 import sys
 import time
@@ -29,6 +30,7 @@ from train.checkpoint import package_versions
 
 PROG = "linetracer-report"
 REPORT_NAME = "report.md"
+STAGES_NAME = "stage_timings.json"
 
 
 def run(cfg: ReportConfig) -> dict:
@@ -37,17 +39,25 @@ def run(cfg: ReportConfig) -> dict:
     torch.set_num_threads(1)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    data = collect_data(cfg)
-    timings["collect"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    runs = train_models(cfg, data)
-    timings["train"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    # The data, model and evaluation stages are skipped when their output is there: their time is kept
+    # from the invocation that did the work, so the report states what regenerating it costs.
+    stages_path = out / STAGES_NAME
+    stages = json.loads(stages_path.read_text()) if stages_path.exists() else {}
+    invocation_t0 = time.perf_counter()
+
+    def stage(name: str, work):
+        t0 = time.perf_counter()
+        value, did_work = work()
+        if did_work or name not in stages:
+            stages[name] = stages.get(name, 0.0) * did_work + time.perf_counter() - t0  # resumed: adds up
+            stages_path.write_text(json.dumps(stages, indent=1))
+        return value
+
+    data = stage("collect", lambda: collect_data(cfg))
+    runs = stage("train", lambda: train_models(cfg, data))
     dataset = open_dataset(data)
-    evaluation = evaluate_runs(cfg, dataset, runs)
-    timings["evaluate"] = time.perf_counter() - t0
+    evaluation = stage("evaluate", lambda: evaluate_runs(cfg, dataset, runs))
+    timings: dict[str, float] = dict(stages)
     ctx = Context(cfg, dataset, runs, evaluation, out / "figures")
     results = []
     for make in claims_module.CLAIMS:
@@ -55,7 +65,7 @@ def run(cfg: ReportConfig) -> dict:
         results.append(make(ctx))
         timings[f"claim {results[-1].number}"] = time.perf_counter() - t0
     ctx.forget_traces()
-    text = render(cfg, dataset, results, timings)
+    text = render(cfg, dataset, results, timings, time.perf_counter() - invocation_t0)
     (out / REPORT_NAME).write_text(text)
     summary = {"report": str(out / REPORT_NAME), "timings_s": {k: round(v, 1) for k, v in timings.items()},
                "claims": [{"number": c.number, "title": c.title, "numbers": c.numbers,
@@ -65,7 +75,7 @@ def run(cfg: ReportConfig) -> dict:
     return summary
 
 
-def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float]) -> str:
+def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float], invocation_s: float) -> str:
     budget = cfg.budget
     total = sum(timings.values())
     versions = package_versions()
@@ -80,8 +90,10 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float])
         f"- **Models**: {len(run_specs(cfg))} training runs of {budget.train_steps} steps, batch {budget.batch}, "
         f"window {budget.window} (linetracer-train defaults otherwise); each scored on its own held-out "
         "episodes (one in five per track, drawn with its seed) against copy-last-frame on the same episodes.",
-        f"- **Runtime**: {total / 60:.1f} min on {platform.machine()} with {cfg.workers} training processes ("
-        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ").",
+        f"- **Runtime** from an empty directory: {total / 60:.1f} min on {platform.machine()} with "
+        f"{os.cpu_count()} CPUs and {cfg.workers} training processes ("
+        + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        + f"); this invocation, reusing what was there: {invocation_s / 60:.1f} min.",
         f"- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
         f"- **Verdicts** follow rules fixed in `report/context.py` before the numbers: a comparison over seeds "
         "holds when every seed goes the claimed way (a ratio by at least 1%), does not hold when the mean goes the other way, and is "
@@ -117,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     for c in summary["claims"]:
         for v in c["verdicts"]:
             print(f"{c['number']}. {v['statement']}: {v['verdict']} ({v['evidence']})")
-    print(f"wrote {summary['report']} in {sum(summary['timings_s'].values()) / 60:.1f} min")
+    print(f"wrote {summary['report']} ({sum(summary['timings_s'].values()) / 60:.1f} min of work in all)")
     return 0
 
 

@@ -52,13 +52,14 @@ def run_specs(cfg: ReportConfig) -> list[RunSpec]:
     return specs
 
 
-def collect_data(cfg: ReportConfig) -> Path:
+def collect_data(cfg: ReportConfig) -> tuple[Path, bool]:
+    """The report's dataset, and whether this call recorded anything."""
     budget = cfg.budget
     path = Path(cfg.out) / "data.zarr"
-    collect(CollectConfig(out=str(path), variants=",".join(REPORT_VARIANTS), episodes=budget.episodes,
+    summary = collect(CollectConfig(out=str(path), variants=",".join(REPORT_VARIANTS), episodes=budget.episodes,
                           steps=budget.steps, seed=cfg.data_seed, workers=min(cfg.workers, 2),
                           progress=cfg.progress))
-    return path
+    return path, summary["recorded_now"]["episodes"] > 0
 
 
 def _train_config(cfg: ReportConfig, spec: RunSpec, data: Path) -> TrainConfig:
@@ -79,8 +80,9 @@ def _train_one(train_cfg: TrainConfig) -> float:
     return train(train_cfg).seconds
 
 
-def train_models(cfg: ReportConfig, data: Path) -> dict[str, Path]:
-    """Train what is not trained yet, `cfg.workers` runs side by side; {run name: run dir}."""
+def train_models(cfg: ReportConfig, data: Path) -> tuple[dict[str, Path], bool]:
+    """Train what is not trained yet, `cfg.workers` runs side by side; ({run name: run dir}, whether this
+    call trained anything)."""
     configs = {spec.name: _train_config(cfg, spec, data) for spec in run_specs(cfg)}
     todo = [c for c in configs.values() if not _is_done(c)]
     if todo:
@@ -92,21 +94,24 @@ def train_models(cfg: ReportConfig, data: Path) -> dict[str, Path]:
             # spawn: a forked child would inherit this process's torch thread pool.
             with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
                 list(pool.map(_train_one, todo))
-    return {name: Path(c.out) for name, c in configs.items()}
+    return {name: Path(c.out) for name, c in configs.items()}, bool(todo)
 
 
-def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) -> dict:
+def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) -> tuple[dict, bool]:
     """Per run, per track: every metric of `train.evaluate.evaluate_model` on the run's held-out episodes,
-    and copy-last-frame on the same episodes; cached in DIR/evaluation.json, keyed by checkpoint step."""
+    and copy-last-frame on the same episodes; cached in DIR/evaluation.json, keyed by checkpoint step.
+    Also whether this call evaluated anything."""
     cache_path = Path(cfg.out) / "evaluation.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     if cache.get("fingerprint") != dataset.fingerprint():
         cache = {"fingerprint": dataset.fingerprint(), "runs": {}}
+    evaluated = False
     for name, run_dir in runs.items():
         model, ckpt = load_model(run_dir)
         entry = cache["runs"].get(name)
         if entry and entry["step"] == int(ckpt["step"]):
             continue
+        evaluated = True
         val = [int(e) for e in ckpt["split"]["val"]]
         per_track, copy_last = {}, {}
         reference = build_model("copy_last", model.config)
@@ -119,4 +124,4 @@ def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) ->
                                "copy_last": copy_last}
         cache_path.write_text(json.dumps(cache, indent=1))
         log.info("evaluated %s", name)
-    return cache
+    return cache, evaluated

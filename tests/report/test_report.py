@@ -41,11 +41,14 @@ def test_second_run_reuses_data_models_and_evaluation(quick_report):
     runs = sorted((quick_report / "runs").glob("*/checkpoint.pt"))
     before = {p: p.stat().st_mtime_ns for p in runs}
     evaluation = (quick_report / "evaluation.json").stat().st_mtime_ns
+    stages = json.loads((quick_report / "stage_timings.json").read_text())
+    assert set(stages) == {"collect", "train", "evaluate"} and stages["train"] > 0
     assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress"]) == 0
     assert {p: p.stat().st_mtime_ns for p in runs} == before
     assert (quick_report / "evaluation.json").stat().st_mtime_ns == evaluation
-    timings = json.loads((quick_report / "report.json").read_text())["timings_s"]
-    assert timings["train"] < 5
+    # The skipped stages keep the time of the invocation that did them: the report states the full cost.
+    assert json.loads((quick_report / "stage_timings.json").read_text()) == stages
+    assert "this invocation, reusing what was there" in (quick_report / "report.md").read_text()
 
 
 @pytest.mark.parametrize("args, word", [(["--mode", "huge"], "--mode"), (["--seeds", "1", "1"], "--seeds"),
