@@ -66,15 +66,13 @@ def prediction_quality(ctx: Context) -> Claim:
 def _strip(ctx: Context) -> str:
     """Actual vs predicted frames along a held-out junction drive, through the first fork."""
     name = ctx.run_name("mtafa", ctx.cfg.seeds[0])
-    track = "junction" if ctx.val_episodes(name, "junction") else ctx.dataset.variants[0]
-    episode = ctx.val_episodes(name, track)[0]
+    track, episode = ctx.example_episode(name, "junction")
     ep = ctx.dataset.episode(episode)
     tr = ctx.trace(name, episode)
     at_fork = np.flatnonzero(ep[keys.LABEL_AT_FORK][:len(tr.predictions)])
     start = max(int(at_fork[0]) - 20, 0) if len(at_fork) else 0
     ks = [k for k in range(start, start + 120, 10) if k + 1 < len(tr.predictions)] or [0]
-    actual = ep[keys.IMAGE][[k + 1 for k in ks]].astype(float) if ks[-1] + 1 < len(ep[keys.IMAGE]) else \
-        ep[keys.IMAGE][ks].astype(float)
+    actual = ep[keys.IMAGE][[k + 1 for k in ks]].astype(float)  # frame k + 1, which step k predicts
     predicted = tr.predictions[ks]
     png = figures.image_strip(ctx.figure_dir, "prediction_strip.png",
                               [("actual", actual), ("predicted", predicted), ("|error|", np.abs(actual - predicted))],
@@ -130,8 +128,7 @@ def slower_layers(ctx: Context) -> Claim:
 
 def _unit_images(ctx: Context, name: str) -> str:
     """The image the first GU of each layer generates along a drive (Figures 5-7)."""
-    track = "base" if ctx.val_episodes(name, "base") else ctx.dataset.variants[0]
-    episode = ctx.val_episodes(name, track)[0]
+    track, episode = ctx.example_episode(name, "base")
     tr = ctx.trace(name, episode)
     ks = list(range(0, len(tr.predictions), max(len(tr.predictions) // 12, 1)))[:12]
     frames = ctx.dataset.episode(episode)[keys.IMAGE][ks].astype(float)
@@ -290,8 +287,7 @@ def action_modulation(ctx: Context) -> Claim:
 
 
 def _attention_plot(ctx: Context, name: str) -> str:
-    track = "junction" if ctx.val_episodes(name, "junction") else ctx.dataset.variants[0]
-    e = ctx.val_episodes(name, track)[0]
+    track, e = ctx.example_episode(name, "junction")
     tr = ctx.trace(name, e)
     n = min(len(tr.attention), 500)
     actions = ctx.dataset.episode(e)[keys.ACTION][:n]

@@ -57,6 +57,12 @@ class Context:
         ids = [int(e) for e in self.model(name)[1]["split"]["val"]]
         return [e for e in ids if track is None or self.dataset.episode_variants[e] == track]
 
+    def example_episode(self, name: str, track: str) -> tuple[str, int]:
+        """(track, episode): the run's first held-out episode of `track`, or of the first track if none."""
+        if not self.val_episodes(name, track):
+            track = self.dataset.variants[0]
+        return track, self.val_episodes(name, track)[0]
+
     def train_episodes(self, name: str) -> list[int]:
         return [int(e) for e in self.model(name)[1]["split"]["train"]]
 

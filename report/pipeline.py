@@ -106,6 +106,7 @@ def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) ->
     if cache.get("fingerprint") != dataset.fingerprint():
         cache = {"fingerprint": dataset.fingerprint(), "runs": {}}
     evaluated = False
+    copy_last_of: dict[tuple[int, ...], dict] = {}  # runs of one seed share their held-out episodes
     for name, run_dir in runs.items():
         model, ckpt = load_model(run_dir)
         entry = cache["runs"].get(name)
@@ -119,7 +120,10 @@ def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) ->
             ids = [e for e in val if dataset.episode_variants[e] == track]
             if ids:
                 per_track[track] = evaluate_model(model, dataset, ids, EVAL_HORIZON, EVAL_ROLLOUT_EVERY)
-                copy_last[track] = evaluate_model(reference, dataset, ids, EVAL_HORIZON, EVAL_ROLLOUT_EVERY)
+                if tuple(ids) not in copy_last_of:
+                    copy_last_of[tuple(ids)] = evaluate_model(reference, dataset, ids, EVAL_HORIZON,
+                                                              EVAL_ROLLOUT_EVERY)
+                copy_last[track] = copy_last_of[tuple(ids)]
         cache["runs"][name] = {"step": int(ckpt["step"]), "val_episodes": val, "tracks": per_track,
                                "copy_last": copy_last}
         cache_path.write_text(json.dumps(cache, indent=1))

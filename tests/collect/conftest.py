@@ -52,3 +52,18 @@ def fake_dataset(_fake_template, tmp_path) -> Path:
 def shared_fake(_fake_template) -> Path:
     """The fake dataset itself, for tests that only read it."""
     return _fake_template
+
+
+def fail_commit_record(monkeypatch, error: type[Exception]) -> None:
+    """Make the writer's step 3, the root attrs update with the commit record, raise `error`: a kill at the
+    last step of a commit."""
+    import zarr
+
+    real_update = zarr.core.attributes.Attributes.update
+
+    def failing_update(self, d):
+        if "commit" in d:
+            raise error
+        real_update(self, d)
+
+    monkeypatch.setattr(zarr.core.attributes.Attributes, "update", failing_update)

@@ -9,7 +9,7 @@ from fsspec.implementations.memory import MemoryFileSystem
 from collect import DatasetError, open_dataset, run
 from collect.location import url_fs
 from collect.store import StoreWriter
-from tests.collect.conftest import assert_same_arrays, fake_config, make_fake
+from tests.collect.conftest import assert_same_arrays, fail_commit_record, fake_config, make_fake
 from tests.collect.fake import fake_record
 from tests.collect.test_runner_failures import failing_third
 
@@ -153,14 +153,7 @@ def test_a_creation_killed_before_its_root_metadata_is_redone(monkeypatch, write
 def test_a_crash_before_a_url_commit_leaves_only_committed_episodes(monkeypatch, shared_fake):
     make_fake("memory://d.zarr", episodes=1)
     before = open_dataset("memory://d.zarr")
-    real_update = zarr.core.attributes.Attributes.update
-
-    def killed_at_commit(self, d):
-        if "commit" in d:
-            raise Crash
-        real_update(self, d)
-
-    monkeypatch.setattr(zarr.core.attributes.Attributes, "update", killed_at_commit)
+    fail_commit_record(monkeypatch, Crash)
     monkeypatch.setattr(StoreWriter, "trim", lambda self: None)  # a killed process cleans nothing up
     with pytest.raises(Crash):
         make_fake("memory://d.zarr", episodes=3, append=True)

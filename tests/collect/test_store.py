@@ -10,7 +10,7 @@ import zarr
 
 from collect import DatasetError, keys, open_dataset
 from collect.store import StoreWriter
-from tests.collect.conftest import assert_same_arrays, fake_config, make_fake
+from tests.collect.conftest import assert_same_arrays, fail_commit_record, fake_config, make_fake
 
 
 def _tree_state(path):
@@ -48,14 +48,7 @@ def test_a_crash_mid_commit_leaves_only_committed_episodes(tmp_path, monkeypatch
     monkeypatch.setattr(StoreWriter, "_write_all", crashing_write)
     monkeypatch.setattr(StoreWriter, "trim", lambda self: None)  # a killed process cleans nothing up
     if crash_at == "commit":
-        real_update = zarr.core.attributes.Attributes.update
-
-        def crashing_update(self, d):
-            if "commit" in d:
-                raise Crash
-            real_update(self, d)
-
-        monkeypatch.setattr(zarr.core.attributes.Attributes, "update", crashing_update)
+        fail_commit_record(monkeypatch, Crash)
     with pytest.raises(Crash):
         make_fake(path, episodes=3, append=True)
     monkeypatch.undo()
