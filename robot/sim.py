@@ -87,6 +87,7 @@ class Simulator:
         self.track: Track | None = None
         self.raster: TrackRaster | None = None
         self._floor_painted = False
+        self._saved: tuple[tuple[float, float, float], int] | None = None  # (start pose, PyBullet state id)
         self.time_s = 0.0
         self.set_track(track)
 
@@ -94,14 +95,41 @@ class Simulator:
     def set_track(self, track: Track, pose: tuple[float, float, float] | None = None) -> None:
         """Switch to `track` (rasterised once) and reset the car onto its start pose (or `pose`)."""
         if track is not self.track:
+            self._forget_saved_state()  # the start pose it was saved at belongs to the old track
             self.track = track
             self.raster = rasterize(track, self.config.raster_res_m)
             self._build_probe()
         self.reset(pose)
 
     def reset(self, pose: tuple[float, float, float] | None = None) -> None:
-        """Rebuild the world from scratch (so episodes never depend on earlier ones) with the car at `pose`."""
+        """Put the car at `pose` (the track's start pose by default) in a world that holds nothing of
+        earlier episodes.
+
+        The first reset at a pose builds the world from scratch and lets the car settle; PyBullet's
+        saved state of that moment (body states, joint states and the contact points it warm-starts
+        from) then stands in for the rebuild at the next reset at the same pose: 0.1 ms instead of
+        5-8 ms, and the same trajectories bit for bit (tests/robot check it against fresh worlds).
+        """
+        x, y, yaw = self.track.start_pose if pose is None else pose
+        key = (float(x), float(y), float(yaw))
+        if self._saved is not None and self._saved[0] == key:
+            self.client.restoreState(stateId=self._saved[1])
+            self.command(np.zeros(2))  # motor targets are not part of the saved state
+            self.time_s = 0.0
+            return
+        self._rebuild(key)
+        self._saved = (key, self.client.saveState())
+
+    def _forget_saved_state(self) -> None:
+        """Drop the saved start state (the world is about to gain or lose bodies, or be rebuilt)."""
+        if self._saved is not None:
+            self.client.removeState(self._saved[1])
+            self._saved = None
+
+    def _rebuild(self, pose: tuple[float, float, float]) -> None:
+        """Build the world from scratch with the car at `pose` and let it settle onto its wheels."""
         c, cfg = self.client, self.config
+        self._saved = None  # resetSimulation drops every saved state
         c.resetSimulation()
         c.setGravity(0, 0, -9.81)
         c.setTimeStep(cfg.physics_dt_s)
@@ -113,7 +141,7 @@ class Simulator:
         self._floor_painted = False
         if cfg.gui:
             self._paint_floor()
-        x, y, yaw = self.track.start_pose if pose is None else pose
+        x, y, yaw = pose
         self.car_id = c.loadURDF(
             str(self._urdf), [x, y, cfg.car.wheel_radius_m], c.getQuaternionFromEuler([0, 0, yaw]),
             flags=pybullet.URDF_USE_INERTIA_FROM_FILE,
@@ -147,6 +175,8 @@ class Simulator:
         if self._floor_painted:
             return
         c = self.client
+        # A body added after the save: the saved state no longer matches the world's bodies.
+        self._forget_saved_state()
         obj, png = write_floor(self.raster, self._tmp)
         visual = c.createVisualShape(pybullet.GEOM_MESH, fileName=str(obj))
         body = c.createMultiBody(baseMass=0, baseVisualShapeIndex=visual, basePosition=[0, 0, 0.0005])

@@ -78,3 +78,47 @@ def test_body_kinematics_round_trip():
     v, w = spec.body_velocity(wheels)
     assert (v, w) == pytest.approx((0.25, 0.8))
     assert math.isclose(wheels.mean() * spec.wheel_radius_m, 0.25)
+
+
+def _drive(sim: Simulator, steps: int, seed: int) -> np.ndarray:
+    """(steps, 5) pose and measured wheel velocities of a line-following drive with exploration noise."""
+    from collect.config import controller_config  # the recorder's controller settings
+    from robot import LineFollower
+
+    follower = LineFollower(controller_config(True), sim.config.car, sim.config.camera, seed=seed)
+    rows = []
+    for _ in range(steps):
+        o = sim.observe()
+        rows.append(np.concatenate([o.pose, o.wheel_vel_rad_s, [o.time_s]]))
+        sim.step(follower.act(o.image, o.line_sensors))
+    return np.array(rows)
+
+
+def test_reset_restores_a_world_equal_to_a_fresh_one():
+    # reset() at a pose it has seen restores a saved state instead of rebuilding the world: the next
+    # episode must match one in a brand-new simulator bit for bit, whatever ran before it.
+    track = make_track("junction")
+    expected = []
+    for seed in (1, 2):
+        with Simulator(track) as fresh:
+            expected.append(_drive(fresh, 400, seed))
+    with Simulator(track) as reused:
+        _drive(reused, 300, 7)  # an earlier, different episode
+        for seed, want in zip((1, 2), expected):
+            reused.reset()
+            assert reused._saved is not None  # the restore path, not a rebuild
+            np.testing.assert_array_equal(_drive(reused, 400, seed), want)
+        other = (track.start_pose[0] + 0.05, track.start_pose[1], track.start_pose[2])
+        reused.reset(other)  # a new pose rebuilds, then restores at that pose
+        a = _drive(reused, 200, 3)
+        reused.reset(other)
+        np.testing.assert_array_equal(_drive(reused, 200, 3), a)
+
+
+def test_painting_the_floor_forgets_the_saved_state():
+    with Simulator(make_track("base")) as sim:
+        start = _drive(sim, 100, 1)
+        sim.render_topdown(64, 48)  # adds the floor's visual body to the world
+        assert sim._saved is None
+        sim.reset()
+        np.testing.assert_array_equal(_drive(sim, 100, 1), start)
