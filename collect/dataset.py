@@ -21,7 +21,7 @@ import numpy as np
 
 from collect import keys
 from collect.errors import DatasetError
-from collect.layout import check_episode_ends, open_arrays, open_group, read_committed
+from collect.layout import check_episode_ends, open_arrays, open_group, read_all_committed
 from collect.location import as_location
 
 
@@ -34,12 +34,10 @@ def open_dataset(path: str | Path) -> Dataset:
     arrays = open_arrays(path, group, commit)
     n, e = commit["num_frames"], commit["num_episodes"]
     data, meta = {}, {}
-    for name, arr in arrays.items():
+    counts = {name: n if name.startswith(keys.DATA_GROUP + "/") else e for name in arrays}
+    for name, values in read_all_committed(path, arrays, counts).items():
         sub, key = name.split("/", 1)
-        if sub == keys.DATA_GROUP:
-            data[key] = read_committed(path, arr, name, n)
-        else:
-            meta[key] = read_committed(path, arr, name, e)
+        (data if sub == keys.DATA_GROUP else meta)[key] = values
     check_episode_ends(path, meta[keys.EPISODE_ENDS], n)
     ends = meta[keys.EPISODE_ENDS]
     lengths = np.diff(ends, prepend=0)

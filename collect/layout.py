@@ -6,10 +6,12 @@ that starts with the path (or URL, see `collect.location`). What the commit reco
 
 from __future__ import annotations
 
+import asyncio
 from pathlib import Path
 
 import numpy as np
 import zarr
+from zarr.core.sync import sync as zarr_sync
 
 from collect import keys
 from collect.errors import DatasetError
@@ -106,6 +108,27 @@ def open_arrays(path: str | Path, group: zarr.Group, commit: dict) -> dict[str, 
             )
         arrays[name] = arr
     return arrays
+
+
+def read_all_committed(path: str | Path, arrays: dict[str, zarr.Array], counts: dict[str, int]) -> dict[str, np.ndarray]:
+    """The first `counts[name]` entries of each named array, loaded in one round trip to zarr's event
+    loop (its overhead per call, ~5 ms, not I/O, dominates small stores); unreadable chunks are a
+    DatasetError naming the first array that failed."""
+
+    async def read_all() -> list:
+        return await asyncio.gather(
+            *(arrays[name].async_array.getitem(slice(0, count)) for name, count in counts.items()),
+            return_exceptions=True,
+        )
+
+    out = {}
+    for (name, _), value in zip(counts.items(), zarr_sync(read_all())):
+        if isinstance(value, BaseException):
+            if not isinstance(value, Exception):  # KeyboardInterrupt and the like
+                raise value
+            raise DatasetError(f"{path}: corrupt store, cannot read {name} ({_one_line(value)})") from None
+        out[name] = np.asarray(value)
+    return out
 
 
 def read_committed(path: str | Path, arr: zarr.Array, name: str, count: int) -> np.ndarray:

@@ -149,17 +149,32 @@ def _build_layout(group: zarr.Group, attrs: dict) -> None:
     group.attrs.update(attrs)
 
 
-def _create_at_url(url: str, attrs: dict) -> None:
-    """The empty store, built in memory, copied to `url` with the root zarr.json written last."""
+def _layout_objects(attrs: dict) -> dict[str, bytes]:
+    """The empty store's objects (metadata files by their keys), built in memory: a quarter of the
+    time zarr takes to create the same arrays on disk, one file at a time."""
     objects = {}
     _build_layout(zarr.open_group(MemoryStore(objects), mode="w-", zarr_format=3), attrs)
+    return {key: buf.to_bytes() for key, buf in objects.items()}
+
+
+def _create_at_url(url: str, attrs: dict) -> None:
+    """The empty store copied to `url` with the root zarr.json written last."""
+    objects = _layout_objects(attrs)
     fs, root = url_fs(url)
     if fs.exists(root) and fs.find(root):
         log.info("%s: deleting what a killed creation or removal left", url)
         fs.rm(root, recursive=True)
     top = objects.pop(ROOT_METADATA)
-    fs.pipe({f"{root}/{key}": buf.to_bytes() for key, buf in objects.items()})
-    fs.pipe_file(f"{root}/{ROOT_METADATA}", top.to_bytes())
+    fs.pipe({f"{root}/{key}": value for key, value in objects.items()})
+    fs.pipe_file(f"{root}/{ROOT_METADATA}", top)
+
+
+def _write_objects(directory: Path, objects: dict[str, bytes]) -> None:
+    """Write store objects as files under `directory` (a fresh one, renamed into place afterwards)."""
+    for key, value in objects.items():
+        target = directory / key
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(value)
 
 
 class StoreWriter:
@@ -199,10 +214,14 @@ class StoreWriter:
                 shutil.rmtree(stale, ignore_errors=True)
         tmp = _sibling(path, "creating")
         try:
-            _build_layout(zarr.open_group(str(tmp), mode="w-", zarr_format=3), full)
+            tmp.mkdir()
+            _write_objects(tmp, _layout_objects(full))
             os.replace(tmp, path)  # replaces an empty directory at path, too
-        except BaseException:
+        except BaseException as err:
             shutil.rmtree(tmp, ignore_errors=True)
+            if isinstance(err, OSError) and not is_vacant(path):
+                raise DatasetError(f"{path}: another process created a dataset here meanwhile; "
+                                   "run the command again to resume or check it") from None
             raise
         return cls.open(path)
 
