@@ -1,21 +1,27 @@
 """`linetracer-bench collect`: dataset collection throughput (frames/s) for 1 and 2 workers, against the
-raw control-step rate measured in the same run (`Simulator.step` + `observe` + `LineFollower.act`:
-no env, no writing).
+raw control-step rate measured in the same round (`Simulator.step` + `observe` + `LineFollower.act`:
+no env, no writing), and against what the machine itself gives two processes at once.
 
-    linetracer-bench collect --episodes 8 --steps 1000
+    linetracer-bench collect --episodes 8 --steps 1000 --rounds 3
 
 "End to end" is frames over the whole `collect.run` (spawning workers, building tracks, writing,
 the final summary); "sustained" leaves out the time to the first commit, i.e. the setup.
 Goals: sustained single-worker rate within 15% of the raw rate; 2 workers >= 1.8x one worker.
+Each round measures everything once, in the same order; the verdicts use the medians over rounds
+(run-to-run noise on a shared 2-core machine is +-20%). The "parallel raw" rows run the raw loop in
+1 and in W processes at once (started together at a barrier): their ratio is the most W workers of
+anything CPU-bound can gain on these cores, so the collection's speed-up can be read against it.
 `--backends process,ray` adds the Ray backend's rows and its overhead per episode against the process
 backend with the same workers.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import resource
 import shutil
+import statistics
 import tempfile
 import time
 from collections.abc import Sequence
@@ -24,6 +30,9 @@ from pathlib import Path
 
 from collect.config import DEFAULT_VARIANTS, CollectConfig, controller_config
 from collect.parsing import parse
+
+GOAL_SINGLE = 0.85
+GOAL_SPEEDUP = 1.8
 
 
 @dataclass(frozen=True)
@@ -42,7 +51,11 @@ class BenchConfig:
     """Comma-separated backends to measure: process, ray (Ray tasks on a local instance of --workers CPUs,
     started before the clock runs; its start-up time is printed apart)."""
     raw_steps: int = 3000
-    """Control steps per variant for the raw rate."""
+    """Control steps per variant for the raw rate (and per process for the parallel raw rows)."""
+    rounds: int = 3
+    """Rounds of every measurement; the verdicts use the medians over rounds."""
+    parallel_raw: bool = True
+    """Also run the raw loop in 1 and in W processes at once (the machine's own ceiling for W workers)."""
     out: str | None = None
     """Directory for the benchmark datasets (a temporary one, deleted afterwards, by default)."""
 
@@ -61,23 +74,58 @@ class BenchConfig:
             raise ValueError("BenchConfig.workers must be >= 1 for the ray backend")
         if self.raw_steps < 1:
             raise ValueError(f"BenchConfig.raw_steps must be >= 1, got {self.raw_steps}")
+        if self.rounds < 1:
+            raise ValueError(f"BenchConfig.rounds must be >= 1, got {self.rounds}")
+
+    @property
+    def worker_counts(self) -> list[int]:
+        return [int(w) for w in self.workers.split(",")]
+
+
+def _raw_loop(variants: Sequence[str], steps: int, barrier=None) -> tuple[float, float]:
+    """(wall s, CPU s) of `steps` bare control steps observe -> act -> step on each of `variants`;
+    the simulators are built before `barrier` (if any) is passed and the clock starts."""
+    from robot import LineFollower, Simulator, make_track
+
+    sims = [Simulator(make_track(name, seed=0)) for name in variants]
+    try:
+        followers = [LineFollower(controller_config(True), s.config.car, s.config.camera, seed=0) for s in sims]
+        if barrier is not None:
+            barrier.wait()
+        t0, c0 = time.perf_counter(), time.process_time()
+        for sim, follower in zip(sims, followers):
+            for _ in range(steps):
+                obs = sim.observe()
+                sim.step(follower.act(obs.image, obs.line_sensors))
+        return time.perf_counter() - t0, time.process_time() - c0
+    finally:
+        for sim in sims:
+            sim.close()
 
 
 def raw_step_rate(variants: Sequence[str], steps: int) -> tuple[float, float]:
     """Control steps per second (wall, and CPU) of the bare loop observe -> act -> step, over `variants`."""
-    from robot import LineFollower, Simulator, make_track
+    wall, cpu = _raw_loop(variants, steps)
+    return steps * len(variants) / wall, steps * len(variants) / cpu
 
-    total_s = cpu_s = 0.0
-    for name in variants:
-        with Simulator(make_track(name, seed=0)) as sim:
-            follower = LineFollower(controller_config(True), sim.config.car, sim.config.camera, seed=0)
-            t0, c0 = time.perf_counter(), time.process_time()
-            for _ in range(steps):
-                obs = sim.observe()
-                sim.step(follower.act(obs.image, obs.line_sensors))
-            total_s += time.perf_counter() - t0
-            cpu_s += time.process_time() - c0
-    return steps * len(variants) / total_s, steps * len(variants) / cpu_s
+
+def _raw_child(variants: list[str], steps: int, barrier, results) -> None:
+    results.put(_raw_loop(variants, steps, barrier)[0])
+
+
+def parallel_raw_rate(variants: Sequence[str], steps: int, processes: int) -> float:
+    """Frames/s of `processes` spawned processes running the raw loop at once, started together."""
+    ctx = multiprocessing.get_context("spawn")
+    barrier, results = ctx.Barrier(processes), ctx.Queue()
+    procs = [ctx.Process(target=_raw_child, args=(list(variants), steps, barrier, results)) for _ in range(processes)]
+    for proc in procs:
+        proc.start()
+    try:
+        walls = [results.get(timeout=600) for _ in procs]
+    finally:
+        for proc in procs:
+            proc.join(timeout=60)
+    return processes * steps * len(variants) / max(walls)
 
 
 def _cpu_s() -> tuple[float, float]:
@@ -87,15 +135,24 @@ def _cpu_s() -> tuple[float, float]:
 
 
 def run(cfg: BenchConfig) -> list[dict]:
+    """Every row of every round: the raw rate, the parallel raw rates, then each backend x worker count."""
     variants = cfg.variants.split(",")
-    rate, per_cpu_s = raw_step_rate(variants, cfg.raw_steps)
-    rows = [{"mode": "raw control steps (no env, no writing)", "frames": cfg.raw_steps * len(variants),
-             "rate": rate, "per_cpu_s": per_cpu_s}]
+    counts = cfg.worker_counts
+    rows = []
     root = Path(cfg.out) if cfg.out else Path(tempfile.mkdtemp(prefix="linetracer-bench-collect-"))
     try:
-        for backend in cfg.backends.split(","):
-            for workers in (int(w) for w in cfg.workers.split(",")):
-                rows.append(_collect_row(cfg, root, backend, workers))
+        for k in range(cfg.rounds):
+            rate, per_cpu_s = raw_step_rate(variants, cfg.raw_steps)
+            rows.append({"round": k, "mode": "raw control steps (no env, no writing)", "kind": "raw",
+                         "frames": cfg.raw_steps * len(variants), "rate": rate, "per_cpu_s": per_cpu_s})
+            if cfg.parallel_raw:
+                for n in sorted({1, *(w for w in counts if w > 1)}):
+                    rows.append({"round": k, "mode": f"parallel raw, {n} process{'es' if n > 1 else ''}",
+                                 "kind": "parallel", "processes": n, "frames": n * cfg.raw_steps * len(variants),
+                                 "rate": parallel_raw_rate(variants, cfg.raw_steps, n)})
+            for backend in cfg.backends.split(","):
+                for workers in counts:
+                    rows.append({"round": k, "kind": "collect", **_collect_row(cfg, root, backend, workers)})
     finally:
         if not cfg.out:
             shutil.rmtree(root, ignore_errors=True)
@@ -135,31 +192,74 @@ def _collect_row(cfg: BenchConfig, root: Path, backend: str, workers: int) -> di
             "workers_cpu_s": workers_s, "ray_start_s": ray_start_s, "fingerprint": summary["fingerprint"]}
 
 
+def _ratios(rows: list[dict]) -> dict[str, list[float]]:
+    """Per round: 1 worker's sustained and end-to-end rate over raw, each W's rate over 1 worker's,
+    and the parallel raw ceiling for W."""
+    out: dict[str, list[float]] = {}
+    for k in sorted({r["round"] for r in rows}):
+        mine = [r for r in rows if r["round"] == k]
+        raw = next(r for r in mine if r["kind"] == "raw")["rate"]
+        one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
+        par = {r["processes"]: r["rate"] for r in mine if r["kind"] == "parallel"}
+        if one is not None:
+            out.setdefault("1 worker sustained / raw", []).append(one["sustained"] / raw)
+            out.setdefault("1 worker end to end / raw", []).append(one["rate"] / raw)
+        for r in mine:
+            if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] > 1 and one is not None:
+                w = r["workers"]
+                out.setdefault(f"{w} workers / 1, end to end", []).append(r["rate"] / one["rate"])
+                out.setdefault(f"{w} workers / 1, sustained", []).append(r["sustained"] / one["sustained"])
+                if w in par and 1 in par:
+                    out.setdefault(f"parallel raw, {w} processes / 1", []).append(par[w] / par[1])
+    return out
+
+
 def format_table(rows: list[dict]) -> str:
-    raw = rows[0]["rate"]
-    one = next((r for r in rows if r.get("workers") == 1 and r.get("backend") == "process"), None)
-    lines = ["| mode | frames | commits | wall s | CPU s parent + workers | frames per CPU s | frames/s end to end "
-             "| frames/s sustained | sustained / raw | vs workers=1 (end to end, sustained) |",
-             "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
-             f"| {rows[0]['mode']} | {rows[0]['frames']} | | | | {rows[0]['per_cpu_s']:.0f} | {raw:.0f} | {raw:.0f} "
-             "| 1.00 | |"]
-    for r in rows[1:]:
-        vs_one = f"{r['rate'] / one['rate']:.2f}x, {r['sustained'] / one['sustained']:.2f}x" if one else ""
-        cpu = f"{r['parent_cpu_s']:.1f} + " + (f"{r['workers_cpu_s']:.1f}" if r["workers_cpu_s"] is not None else "(Ray)")
-        per_cpu = f"{r['per_cpu_s']:.0f}" if r["per_cpu_s"] is not None else ""
-        lines.append(f"| {r['mode']} | {r['frames']} | {r['commits']} | {r['seconds']:.1f} | {cpu} | {per_cpu} "
-                     f"| {r['rate']:.0f} | {r['sustained']:.0f} | {r['sustained'] / raw:.2f} | {vs_one} |")
-    for r in rows[1:]:
-        twin = next((p for p in rows[1:] if p.get("backend") == "process" and p["workers"] == r["workers"]), None)
-        if r.get("backend") == "ray" and twin is not None:
-            per_episode_ms = (r["seconds"] - twin["seconds"]) / max(r["episodes"], 1) * 1e3
-            lines.append("")
-            lines.append(f"Ray, workers={r['workers']}: start-up {r['ray_start_s']:.1f} s (not in the row), then "
-                         f"{per_episode_ms:+.0f} ms per episode against the process backend "
-                         f"({r['rate'] / twin['rate']:.2f}x its end-to-end rate)")
-    same = len({r["fingerprint"] for r in rows[1:]}) <= 1
+    lines = ["| round | mode | frames | commits | wall s | CPU s parent + workers | frames per CPU s "
+             "| frames/s end to end | frames/s sustained | sustained / raw | vs workers=1 (end to end, sustained) |",
+             "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for k in sorted({r["round"] for r in rows}):
+        mine = [r for r in rows if r["round"] == k]
+        raw = next(r for r in mine if r["kind"] == "raw")
+        one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
+        par_one = next((r for r in mine if r["kind"] == "parallel" and r["processes"] == 1), None)
+        for r in mine:
+            if r["kind"] == "raw":
+                lines.append(f"| {k} | {r['mode']} | {r['frames']} | | | | {r['per_cpu_s']:.0f} | {r['rate']:.0f} "
+                             f"| {r['rate']:.0f} | 1.00 | |")
+            elif r["kind"] == "parallel":
+                vs = f"{r['rate'] / par_one['rate']:.2f}x" if par_one else ""
+                lines.append(f"| {k} | {r['mode']} | {r['frames']} | | | | | {r['rate']:.0f} | | | {vs} |")
+            else:
+                vs_one = f"{r['rate'] / one['rate']:.2f}x, {r['sustained'] / one['sustained']:.2f}x" if one else ""
+                cpu = f"{r['parent_cpu_s']:.1f} + " + (f"{r['workers_cpu_s']:.1f}" if r["workers_cpu_s"] is not None
+                                                       else "(Ray)")
+                per_cpu = f"{r['per_cpu_s']:.0f}" if r["per_cpu_s"] is not None else ""
+                lines.append(f"| {k} | {r['mode']} | {r['frames']} | {r['commits']} | {r['seconds']:.1f} | {cpu} "
+                             f"| {per_cpu} | {r['rate']:.0f} | {r['sustained']:.0f} | {r['sustained'] / raw['rate']:.2f} "
+                             f"| {vs_one} |")
+        for r in mine:
+            twin = next((p for p in mine if p["kind"] == "collect" and p["backend"] == "process"
+                         and p["workers"] == r.get("workers")), None)
+            if r.get("backend") == "ray" and twin is not None:
+                per_episode_ms = (r["seconds"] - twin["seconds"]) / max(r["episodes"], 1) * 1e3
+                lines.append(f"|  | Ray, workers={r['workers']}: start-up {r['ray_start_s']:.1f} s (not in the row), "
+                             f"then {per_episode_ms:+.0f} ms per episode against the process backend "
+                             f"({r['rate'] / twin['rate']:.2f}x its end-to-end rate) | | | | | | | | | |")
+    ratios = _ratios(rows)
+    if ratios:
+        lines += ["", f"Medians over {len({r['round'] for r in rows})} rounds (each round's values in brackets):", ""]
+        for name, values in ratios.items():
+            goal = ""
+            if name == "1 worker sustained / raw":
+                goal = f" (goal >= {GOAL_SINGLE:.2f}: {'met' if statistics.median(values) >= GOAL_SINGLE else 'not met'})"
+            elif name.endswith("workers / 1, end to end") and name.startswith("2 "):
+                goal = f" (goal >= {GOAL_SPEEDUP:.1f}x: {'met' if statistics.median(values) >= GOAL_SPEEDUP else 'not met'})"
+            shown = ", ".join(f"{v:.2f}" for v in values)
+            lines.append(f"- {name}: {statistics.median(values):.2f} [{shown}]{goal}")
+    same = len({r["fingerprint"] for r in rows if r["kind"] == "collect"}) <= 1
     lines.append("")
-    lines.append(f"identical datasets across backends and worker counts: {'yes' if same else 'NO'}; "
+    lines.append(f"identical datasets across backends, worker counts and rounds: {'yes' if same else 'NO'}; "
                  f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} at the end (other work skews these)")
     return "\n".join(lines)
 
@@ -168,7 +268,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse(BenchConfig, argv, "linetracer-bench collect")
     rows = run(cfg)
     print(format_table(rows))
-    return 0 if len({r["fingerprint"] for r in rows[1:]}) <= 1 else 1
+    return 0 if len({r["fingerprint"] for r in rows if r["kind"] == "collect"}) <= 1 else 1
 
 
 if __name__ == "__main__":

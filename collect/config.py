@@ -46,7 +46,7 @@ class CollectConfig:
     """With --backend ray: the cluster to join ("auto", or host:port); by default a local Ray instance with
     --workers CPUs is started and stopped."""
     commit_interval_s: float = 1.0
-    """Finished episodes are committed together at most this often (or once they hold 4096 frames): a
+    """Finished episodes are committed together at most this often (or once they hold 16384 frames): a
     commit costs the writer tens of ms whatever its size. A crash loses at most this much finished work
     (a rerun records it again); 0 commits every episode as soon as it is in order."""
     start: Literal["default", "random"] = "default"

@@ -7,6 +7,8 @@ an env between tracks would rebuild them every episode.
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 
 from collect import keys
@@ -16,12 +18,18 @@ from collect.plan import NO_TRACK_SEED, EpisodeTask
 from envs import ControllerPolicy, LineTracerEnv
 from robot import BRANCHES
 
+log = logging.getLogger(__name__)
+
 _BRANCH_INDEX = {name: i for i, name in enumerate(BRANCHES)}
 _ENVS: dict[tuple, tuple[LineTracerEnv, ControllerPolicy]] = {}
 
 
+def _env_key(task: EpisodeTask) -> tuple:
+    return task.variant, task.start, task.explore, task.lost_line_timeout_s
+
+
 def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
-    key = (task.variant, task.start, task.explore, task.lost_line_timeout_s)
+    key = _env_key(task)
     if key not in _ENVS:
         env = LineTracerEnv(
             track=task.variant, start=task.start, lost_line_timeout_s=task.lost_line_timeout_s,
@@ -29,6 +37,20 @@ def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
         )
         _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed)
     return _ENVS[key]
+
+
+def warm_up(tasks: list[EpisodeTask]) -> None:
+    """Build the envs `tasks` will use in this process before the first of them: tracks rasterised,
+    physics world built and its start state saved (see `robot.Simulator.reset`), controller tables
+    made. A worker runs this as it starts, so its first episode of each variant is as fast as the
+    rest. Never raises: an env that fails to build here fails again, with its own message, in the
+    episode that needs it."""
+    for task in {_env_key(t): t for t in tasks if t.variant != "random"}.values():  # random: a track per episode
+        try:
+            env, _ = _env_for(task)
+            env.reset(seed=0)
+        except Exception as err:
+            log.debug("warm-up of %s failed (%s); its first episode will build it", task.variant, err)
 
 
 def close_envs() -> None:

@@ -34,9 +34,11 @@ log = logging.getLogger(__name__)
 
 Recorder = Callable[[EpisodeTask], EpisodeRecord]
 
-COMMIT_FRAMES = 4096
-"""Episodes are committed together once they hold this many frames or `CollectConfig.commit_interval_s`
-has passed since the last commit."""
+COMMIT_FRAMES = 16384
+"""Episodes are committed together once they hold this many frames (~3 MB in memory) or
+`CollectConfig.commit_interval_s` has passed since the last commit. A commit's CPU cost is mostly zarr's
+work per array and chunk (~40 ms for the 23 arrays, plus ~6 ms per 1000 frames), and the writer shares
+the cores with the workers: fewer, larger commits leave them more."""
 
 
 def initial_vocab() -> dict[str, list[str]]:
@@ -76,9 +78,11 @@ def open_or_create(cfg: CollectConfig) -> StoreWriter:
 
 
 def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, backend: str = "process",
-                   ray_address: str | None = None) -> Iterator[list[EpisodeRecord]]:
+                   ray_address: str | None = None,
+                   warm_up: Callable[[list[EpisodeTask]], None] | None = None) -> Iterator[list[EpisodeRecord]]:
     """Records of `tasks` in plan order, in batches: each batch is the next record plus those after
-    it that are already done, so the writer commits them at once. `workers` 0 records in this process."""
+    it that are already done, so the writer commits them at once. `workers` 0 records in this process.
+    `warm_up(tasks)` runs in each worker process as it starts (the process backend)."""
     if not tasks:
         return
     if backend == "ray":
@@ -91,7 +95,10 @@ def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, b
     ctx = multiprocessing.get_context("spawn")
     in_flight = max(2 * workers, 4)  # enough to keep every worker busy behind a slow episode
     # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of hanging.
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx) as pool:
+    # One task per (run, variant) tells a worker every env it will need.
+    firsts = list({(t.run, t.variant): t for t in reversed(tasks)}.values())[::-1]
+    init = {"initializer": warm_up, "initargs": (firsts,)} if warm_up else {}
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx, **init) as pool:
         pending: deque[Future] = deque()
         queue = iter(tasks)
         try:
@@ -113,10 +120,12 @@ def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
     """Record what `cfg` asks for into `cfg.out`; returns the dataset summary (see `summarize`) with
     what this call recorded under "recorded_now". `recorder` replaces the env (tests pass fakes)."""
     own_recorder = recorder is None
+    warm_up = None
     if own_recorder:
         from collect.record import record_episode as recorder
+        from collect.record import warm_up
     try:
-        recorded = _record(cfg, recorder)
+        recorded = _record(cfg, recorder, warm_up)
     finally:
         if own_recorder and cfg.workers == 0:
             from collect.record import close_envs
@@ -127,7 +136,7 @@ def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
     return summary
 
 
-def _record(cfg: CollectConfig, recorder: Recorder) -> dict:
+def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[EpisodeTask]], None] | None) -> dict:
     frames, commits, t0, first = 0, 0, time.perf_counter(), None
     with open_or_create(cfg) as writer:
         runs = writer.attrs["runs"]
@@ -152,8 +161,8 @@ def _record(cfg: CollectConfig, recorder: Recorder) -> dict:
 
         with bar:
             try:
-                for batch in _checked(record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address),
-                                      todo):
+                batches = record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address, warm_up)
+                for batch in _checked(batches, todo):
                     pending.extend(batch)
                     frames += sum(len(r) for r in batch)
                     if first is None:  # what setup (spawning, building tracks) cost, for the benchmark

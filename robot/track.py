@@ -339,18 +339,28 @@ def rasterize(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float
             seg_len = float(np.hypot(*d))
             if seg_len < 1e-12:
                 continue
+            ax, ay, dx, dy = float(a[0]), float(a[1]), float(d[0]), float(d[1])
             lo = np.minimum(a, b) - half
             hi = np.maximum(a, b) + half
             ix0 = max(int(math.floor((lo[0] - x_min) / res_m)), 0)
             ix1 = min(int(math.ceil((hi[0] - x_min) / res_m)), nx)
             iy0 = max(int(math.floor((lo[1] - y_min) / res_m)), 0)
             iy1 = min(int(math.ceil((hi[1] - y_min) / res_m)), ny)
-            xs = x_min + (np.arange(ix0, ix1) + 0.5) * res_m  # cell centres
-            ys = y_min + (np.arange(iy0, iy1) + 0.5) * res_m
-            px, py = np.meshgrid(xs - a[0], ys - a[1])  # (h, w)
-            u = np.clip((px * d[0] + py * d[1]) / seg_len**2, 0.0, 1.0)
-            dist2 = (px - u * d[0]) ** 2 + (py - u * d[1]) ** 2
-            on = (dist2 <= half * half) & _dash_mask(line, s_start + u * seg_len)
+            # Cell centres relative to a: a row (1, w) and a column (h, 1) that broadcast to (h, w).
+            # Every (h, w) value is the same float64 expression per cell as with full grids.
+            px = (x_min + (np.arange(ix0, ix1) + 0.5) * res_m - ax)[None, :]
+            py = (y_min + (np.arange(iy0, iy1) + 0.5) * res_m - ay)[:, None]
+            u = px * dx + py * dy
+            u /= seg_len * seg_len
+            np.minimum(u, 1.0, out=u)
+            np.maximum(u, 0.0, out=u)
+            ex, ey = px - u * dx, py - u * dy
+            ex *= ex
+            ey *= ey
+            ex += ey
+            on = ex <= half * half
+            if line.dash_m is not None:
+                on &= _dash_mask(line, s_start + u * seg_len)
             cells[iy0:iy1, ix0:ix1] |= on
             s_start += seg_len
     return TrackRaster(cells=cells, origin_m=(x_min, y_min), res_m=res_m)
