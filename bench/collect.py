@@ -1,18 +1,27 @@
 """`linetracer-bench collect`: dataset collection throughput (frames/s) for 1 and 2 workers, against the
-raw control-step rate measured in the same round (`Simulator.step` + `observe` + `LineFollower.act`:
-no env, no writing), and against what the machine itself gives two processes at once.
+raw control-step rate (`Simulator.step` + `observe` + `LineFollower.act`: no env, no writing) and
+against what the machine itself gives two processes at once.
 
-    linetracer-bench collect --episodes 8 --steps 1000 --rounds 3
+    linetracer-bench collect --episodes 8 --steps 1000 --rounds 5 --pairs 40
 
-"End to end" is frames over the whole `collect.run` (spawning workers, building tracks, writing,
-the final summary); "sustained" leaves out the time to the first commit, i.e. the setup.
-Goals: sustained single-worker rate within 15% of the raw rate; 2 workers >= 1.8x one worker.
-Each round measures everything once, in the same order; the verdicts use the medians over rounds
-(run-to-run noise on a shared 2-core machine is +-20%). The "parallel raw" rows run the raw loop in
-1 and in W processes at once (started together at a barrier): their ratio is the most W workers of
-anything CPU-bound can gain on these cores, so the collection's speed-up can be read against it.
-`--backends process,ray` adds the Ray backend's rows and its overhead per episode against the process
-backend with the same workers.
+Goals: single-worker collection within 15% of the raw rate; 2 workers >= 1.8x one worker.
+This machine's speed drifts by +-20% over seconds (other tenants), more than the effects measured, so:
+
+- Single worker: a worker's whole job per episode (env reset and steps, recording, stacking, pickling
+  the record) is timed against the raw loop on the same line with the same controller seed, back to
+  back in this process, `--pairs` times; the verdict is the median of those paired ratios. (The writer
+  runs in the parent, on the other core.) The rounds' "sustained / raw" column cross-checks it.
+- Two workers: each round collects the same dataset with 1 and with 2 workers, one after the other;
+  the verdict is the median over rounds of the round's 2-worker / 1-worker end-to-end ratio. "End to
+  end" is frames over the whole `collect.run` (spawning workers, building tracks, writing, the final
+  summary); "sustained" leaves out the time to the first commit, i.e. the setup. The "parallel raw"
+  rows run the raw loop in 1 and in W processes at once (started together at a barrier): their ratio is
+  the most W workers of anything CPU-bound gain on these cores at that moment.
+
+Each round's raw rate is the faster of the loop in this process and in one fresh spawned process (like
+a worker). The estimate from each measurement's fastest round (the least disturbed, as `timeit` reads
+it) is printed beside the medians. `--backends process,ray` adds the Ray backend's rows and its
+overhead per episode against the process backend with the same workers.
 """
 
 from __future__ import annotations
@@ -52,8 +61,11 @@ class BenchConfig:
     started before the clock runs; its start-up time is printed apart)."""
     raw_steps: int = 3000
     """Control steps per variant for the raw rate (and per process for the parallel raw rows)."""
-    rounds: int = 3
-    """Rounds of every measurement; the verdicts use the medians over rounds."""
+    rounds: int = 5
+    """Rounds of the collections and raw rates; the 2-worker verdict is the median over rounds."""
+    pairs: int = 40
+    """Paired episodes for the recording overhead (0: skip): each pair times one recorded episode and the
+    raw loop over the same steps with the same controller seed, back to back in this process."""
     parallel_raw: bool = True
     """Also run the raw loop in 1 and in W processes at once (the machine's own ceiling for W workers)."""
     out: str | None = None
@@ -74,6 +86,8 @@ class BenchConfig:
             raise ValueError("BenchConfig.workers must be >= 1 for the ray backend")
         if self.raw_steps < 1:
             raise ValueError(f"BenchConfig.raw_steps must be >= 1, got {self.raw_steps}")
+        if self.pairs < 0:
+            raise ValueError(f"BenchConfig.pairs must be >= 0, got {self.pairs}")
         if self.rounds < 1:
             raise ValueError(f"BenchConfig.rounds must be >= 1, got {self.rounds}")
 
@@ -128,6 +142,61 @@ def parallel_raw_rate(variants: Sequence[str], steps: int, processes: int) -> fl
     return processes * steps * len(variants) / max(walls)
 
 
+def paired_overhead(variants: Sequence[str], steps: int, pairs: int) -> list[float]:
+    """Per pair, the recording rate over the raw rate: one episode of `collect.record.record_episode`
+    (env reset and steps, the per-step recording, stacking the arrays, pickling the record as a worker
+    sends it) against the raw loop over as many steps on the same track with the same controller seed
+    (the car drives the same line), back to back, the order alternating. Pairs taken a second apart see
+    the same load on the machine, so their ratio is steady where whole collections minutes apart are not."""
+    import math
+    import pickle
+
+    from collect.plan import new_run, plan_episodes
+    from collect.record import close_envs, record_episode, warm_up
+    from robot import LineFollower, Simulator, make_track
+
+    per_variant = math.ceil(pairs / len(variants))
+    tasks = plan_episodes([new_run(CollectConfig(out="unused", variants=",".join(variants), episodes=per_variant,
+                                                 steps=steps))])[:pairs]
+    warm_up(tasks)
+    sims = {name: Simulator(make_track(name, seed=0)) for name in variants}
+    try:
+        def raw(task, n: int) -> float:
+            sim = sims[task.variant]
+            sim.reset()
+            follower = LineFollower(controller_config(task.explore), sim.config.car, sim.config.camera,
+                                    seed=task.controller_seed)
+            t0 = time.perf_counter()
+            for _ in range(n):
+                obs = sim.observe()
+                sim.step(follower.act(obs.image, obs.line_sensors))
+            return (time.perf_counter() - t0) / n
+
+        def recorded(task) -> tuple[float, int]:
+            t0 = time.perf_counter()
+            record = record_episode(task)
+            pickle.dumps(record, protocol=pickle.HIGHEST_PROTOCOL)
+            return (time.perf_counter() - t0) / len(record), len(record)
+
+        for task in tasks[: len(variants)]:  # one untimed pass: first-visit costs of both paths
+            raw(task, steps)
+            recorded(task)
+        ratios = []
+        for i, task in enumerate(tasks):
+            if i % 2:
+                rec_s, n = recorded(task)
+                raw_s = raw(task, n)
+            else:
+                raw_s = raw(task, steps)
+                rec_s, n = recorded(task)
+            ratios.append(raw_s / rec_s)
+        return ratios
+    finally:
+        for sim in sims.values():
+            sim.close()
+        close_envs()
+
+
 def _cpu_s() -> tuple[float, float]:
     """CPU seconds (user + system) of this process and of its finished children."""
     me, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -139,6 +208,9 @@ def run(cfg: BenchConfig) -> list[dict]:
     variants = cfg.variants.split(",")
     counts = cfg.worker_counts
     rows = []
+    if cfg.pairs:
+        ratios = paired_overhead(variants, cfg.steps, cfg.pairs)
+        rows.append({"round": -1, "kind": "paired", "mode": "recording / raw, paired episodes", "ratios": ratios})
     root = Path(cfg.out) if cfg.out else Path(tempfile.mkdtemp(prefix="linetracer-bench-collect-"))
     try:
         for k in range(cfg.rounds):
@@ -176,6 +248,10 @@ def _collect_row(cfg: BenchConfig, root: Path, backend: str, workers: int) -> di
         summary = collect(CollectConfig(out=str(out), variants=cfg.variants, episodes=cfg.episodes,
                                         steps=cfg.steps, workers=workers, backend=backend, progress=False))
         wall = time.perf_counter() - t0
+        # collect.run returns while its workers exit; their CPU time counts once they are reaped.
+        deadline = time.perf_counter() + 30
+        while multiprocessing.active_children() and time.perf_counter() < deadline:
+            time.sleep(0.01)
         parent_s, workers_s = (b - a for a, b in zip(cpu0, _cpu_s()))
     finally:
         if backend == "ray":
@@ -192,13 +268,41 @@ def _collect_row(cfg: BenchConfig, root: Path, backend: str, workers: int) -> di
             "workers_cpu_s": workers_s, "ray_start_s": ray_start_s, "fingerprint": summary["fingerprint"]}
 
 
+def _baseline(rows: list[dict]) -> float:
+    """The raw rate to compare with: the faster of the loop in this process and in a fresh spawned
+    process (what a worker is); on this machine the fresh process has been up to 30% faster."""
+    return max(r["rate"] for r in rows if r["kind"] == "raw" or (r["kind"] == "parallel" and r["processes"] == 1))
+
+
+def _best_ratios(rows: list[dict]) -> dict[str, float]:
+    """The same ratios from each measurement's fastest round (the least disturbed, as `timeit` reads it)."""
+    def best(kind: str, key: str = "rate", **match) -> float | None:
+        rates = [r[key] for r in rows if r["kind"] == kind and all(r.get(k) == v for k, v in match.items())]
+        return max(rates) if rates else None
+
+    out: dict[str, float] = {}
+    raw = _baseline(rows)
+    one = best("collect", backend="process", workers=1)
+    one_sustained = best("collect", "sustained", backend="process", workers=1)
+    if one is not None:
+        out["1 worker sustained / raw"] = one_sustained / raw
+        out["1 worker end to end / raw"] = one / raw
+    for w in sorted({r["workers"] for r in rows if r["kind"] == "collect" and r["workers"] > 1}):
+        if one is not None and best("collect", backend="process", workers=w) is not None:
+            out[f"{w} workers / 1, end to end"] = best("collect", backend="process", workers=w) / one
+            out[f"{w} workers / 1, sustained"] = best("collect", "sustained", backend="process", workers=w) / one_sustained
+        if best("parallel", processes=w) is not None and best("parallel", processes=1) is not None:
+            out[f"parallel raw, {w} processes / 1"] = best("parallel", processes=w) / best("parallel", processes=1)
+    return out
+
+
 def _ratios(rows: list[dict]) -> dict[str, list[float]]:
     """Per round: 1 worker's sustained and end-to-end rate over raw, each W's rate over 1 worker's,
     and the parallel raw ceiling for W."""
     out: dict[str, list[float]] = {}
     for k in sorted({r["round"] for r in rows}):
         mine = [r for r in rows if r["round"] == k]
-        raw = next(r for r in mine if r["kind"] == "raw")["rate"]
+        raw = _baseline(mine)
         one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
         par = {r["processes"]: r["rate"] for r in mine if r["kind"] == "parallel"}
         if one is not None:
@@ -214,29 +318,39 @@ def _ratios(rows: list[dict]) -> dict[str, list[float]]:
     return out
 
 
+def _quartiles(values: list[float]) -> tuple[float, float, float]:
+    if len(values) < 2:
+        return values[0], values[0], values[0]
+    q1, q2, q3 = statistics.quantiles(values, n=4, method="inclusive")
+    return q1, q2, q3
+
+
 def format_table(rows: list[dict]) -> str:
+    paired = next((r for r in rows if r["kind"] == "paired"), None)
+    rows = [r for r in rows if r["kind"] != "paired"]
     lines = ["| round | mode | frames | commits | wall s | CPU s parent + workers | frames per CPU s "
-             "| frames/s end to end | frames/s sustained | sustained / raw | vs workers=1 (end to end, sustained) |",
+             "| frames/s end to end | frames/s sustained | sustained / raw (the faster raw row) | vs workers=1 (end to end, sustained) |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for k in sorted({r["round"] for r in rows}):
         mine = [r for r in rows if r["round"] == k]
-        raw = next(r for r in mine if r["kind"] == "raw")
+        raw = _baseline(mine)
         one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
         par_one = next((r for r in mine if r["kind"] == "parallel" and r["processes"] == 1), None)
         for r in mine:
             if r["kind"] == "raw":
                 lines.append(f"| {k} | {r['mode']} | {r['frames']} | | | | {r['per_cpu_s']:.0f} | {r['rate']:.0f} "
-                             f"| {r['rate']:.0f} | 1.00 | |")
+                             f"| {r['rate']:.0f} | {r['rate'] / raw:.2f} | |")
             elif r["kind"] == "parallel":
                 vs = f"{r['rate'] / par_one['rate']:.2f}x" if par_one else ""
-                lines.append(f"| {k} | {r['mode']} | {r['frames']} | | | | | {r['rate']:.0f} | | | {vs} |")
+                own = f"{r['rate'] / raw:.2f}" if r["processes"] == 1 else ""
+                lines.append(f"| {k} | {r['mode']} | {r['frames']} | | | | | {r['rate']:.0f} | | {own} | {vs} |")
             else:
                 vs_one = f"{r['rate'] / one['rate']:.2f}x, {r['sustained'] / one['sustained']:.2f}x" if one else ""
                 cpu = f"{r['parent_cpu_s']:.1f} + " + (f"{r['workers_cpu_s']:.1f}" if r["workers_cpu_s"] is not None
                                                        else "(Ray)")
                 per_cpu = f"{r['per_cpu_s']:.0f}" if r["per_cpu_s"] is not None else ""
                 lines.append(f"| {k} | {r['mode']} | {r['frames']} | {r['commits']} | {r['seconds']:.1f} | {cpu} "
-                             f"| {per_cpu} | {r['rate']:.0f} | {r['sustained']:.0f} | {r['sustained'] / raw['rate']:.2f} "
+                             f"| {per_cpu} | {r['rate']:.0f} | {r['sustained']:.0f} | {r['sustained'] / raw:.2f} "
                              f"| {vs_one} |")
         for r in mine:
             twin = next((p for p in mine if p["kind"] == "collect" and p["backend"] == "process"
@@ -246,17 +360,26 @@ def format_table(rows: list[dict]) -> str:
                 lines.append(f"|  | Ray, workers={r['workers']}: start-up {r['ray_start_s']:.1f} s (not in the row), "
                              f"then {per_episode_ms:+.0f} ms per episode against the process backend "
                              f"({r['rate'] / twin['rate']:.2f}x its end-to-end rate) | | | | | | | | | |")
-    ratios = _ratios(rows)
+    ratios, best = _ratios(rows), _best_ratios(rows)
     if ratios:
-        lines += ["", f"Medians over {len({r['round'] for r in rows})} rounds (each round's values in brackets):", ""]
+        lines += ["", f"Over {len({r['round'] for r in rows})} rounds: the median of the rounds' own ratios, each "
+                  "round's ratio, and the ratio of each measurement's fastest round:", ""]
         for name, values in ratios.items():
+            median = statistics.median(values)
             goal = ""
-            if name == "1 worker sustained / raw":
-                goal = f" (goal >= {GOAL_SINGLE:.2f}: {'met' if statistics.median(values) >= GOAL_SINGLE else 'not met'})"
-            elif name.endswith("workers / 1, end to end") and name.startswith("2 "):
-                goal = f" (goal >= {GOAL_SPEEDUP:.1f}x: {'met' if statistics.median(values) >= GOAL_SPEEDUP else 'not met'})"
+            if name == "1 worker sustained / raw" and paired is None:
+                goal = f"; goal >= {GOAL_SINGLE:.2f}: {'met' if median >= GOAL_SINGLE else 'not met'}"
+            elif name == "2 workers / 1, end to end":
+                goal = f"; goal >= {GOAL_SPEEDUP:.1f}x: {'met' if median >= GOAL_SPEEDUP else 'not met'}"
             shown = ", ".join(f"{v:.2f}" for v in values)
-            lines.append(f"- {name}: {statistics.median(values):.2f} [{shown}]{goal}")
+            lines.append(f"- {name}: median {median:.2f} [{shown}], fastest rounds {best[name]:.2f}{goal}")
+    if paired is not None:
+        q1, q2, q3 = _quartiles(paired["ratios"])
+        lines += ["", f"Recording rate / raw rate, {len(paired['ratios'])} paired episodes in one process (a "
+                  "worker's whole job per episode against the bare loop on the same line): "
+                  f"median {q2:.3f}, quartiles {q1:.3f}-{q3:.3f}, range {min(paired['ratios']):.3f}-"
+                  f"{max(paired['ratios']):.3f}; goal >= {GOAL_SINGLE:.2f} (single-worker collection within 15% "
+                  f"of the raw rate): {'met' if q2 >= GOAL_SINGLE else 'not met'}"]
     same = len({r["fingerprint"] for r in rows if r["kind"] == "collect"}) <= 1
     lines.append("")
     lines.append(f"identical datasets across backends, worker counts and rounds: {'yes' if same else 'NO'}; "

@@ -77,12 +77,26 @@ def open_or_create(cfg: CollectConfig) -> StoreWriter:
     return writer
 
 
+def start_pool(workers: int, warm_up: Callable[[list[EpisodeTask]], None] | None,
+               tasks: list[EpisodeTask]) -> ProcessPoolExecutor:
+    """`workers` spawned processes (PyBullet and fork do not mix), started now rather than at the first
+    episode; each runs `warm_up` on one task per (run, variant) of `tasks` as it starts."""
+    firsts = list({(t.run, t.variant): t for t in reversed(tasks)}.values())[::-1]
+    init = {"initializer": warm_up, "initargs": (firsts,)} if warm_up else {}
+    # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of hanging.
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), **init)
+    for _ in range(workers):  # the executor spawns a process per submit while none is idle
+        pool.submit(int)
+    return pool
+
+
 def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, backend: str = "process",
-                   ray_address: str | None = None,
-                   warm_up: Callable[[list[EpisodeTask]], None] | None = None) -> Iterator[list[EpisodeRecord]]:
+                   ray_address: str | None = None, warm_up: Callable[[list[EpisodeTask]], None] | None = None,
+                   pool: ProcessPoolExecutor | None = None) -> Iterator[list[EpisodeRecord]]:
     """Records of `tasks` in plan order, in batches: each batch is the next record plus those after
     it that are already done, so the writer commits them at once. `workers` 0 records in this process.
-    `warm_up(tasks)` runs in each worker process as it starts (the process backend)."""
+    The process backend uses `pool` (see `start_pool`; the caller shuts it down) or a pool of its own
+    whose workers run `warm_up(tasks)` as they start."""
     if not tasks:
         return
     if backend == "ray":
@@ -92,28 +106,28 @@ def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, b
         for task in tasks:
             yield [recorder(task)]
         return
-    ctx = multiprocessing.get_context("spawn")
+    own = pool is None
+    if own:
+        pool = start_pool(min(workers, len(tasks)), warm_up, tasks)
     in_flight = max(2 * workers, 4)  # enough to keep every worker busy behind a slow episode
-    # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of hanging.
-    # One task per (run, variant) tells a worker every env it will need.
-    firsts = list({(t.run, t.variant): t for t in reversed(tasks)}.values())[::-1]
-    init = {"initializer": warm_up, "initargs": (firsts,)} if warm_up else {}
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=ctx, **init) as pool:
-        pending: deque[Future] = deque()
-        queue = iter(tasks)
-        try:
-            while True:
-                for task in itertools.islice(queue, in_flight - len(pending)):
-                    pending.append(pool.submit(recorder, task))
-                if not pending:
-                    return
-                batch = [pending.popleft().result()]  # a failure here has nothing before it to commit
-                while pending and pending[0].done() and pending[0].exception() is None:
-                    batch.append(pending.popleft().result())
-                yield batch  # a failed episode behind these raises next round, after they are committed
-        finally:
-            for future in pending:
-                future.cancel()
+    pending: deque[Future] = deque()
+    queue = iter(tasks)
+    try:
+        while True:
+            for task in itertools.islice(queue, in_flight - len(pending)):
+                pending.append(pool.submit(recorder, task))
+            if not pending:
+                return
+            batch = [pending.popleft().result()]  # a failure here has nothing before it to commit
+            while pending and pending[0].done() and pending[0].exception() is None:
+                batch.append(pending.popleft().result())
+            yield batch  # a failed episode behind these raises next round, after they are committed
+    finally:
+        for future in pending:
+            future.cancel()
+        if own:
+            # Not waiting: the workers exit (closing their physics clients) while the writer commits.
+            pool.shutdown(wait=False, cancel_futures=True)
 
 
 def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
@@ -137,7 +151,22 @@ def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
 
 
 def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[EpisodeTask]], None] | None) -> dict:
-    frames, commits, t0, first = 0, 0, time.perf_counter(), None
+    t0 = time.perf_counter()
+    pool = None
+    if cfg.backend == "process" and cfg.workers > 0 and (cfg.overwrite or is_vacant(as_location(cfg.out))):
+        # A new store will record every episode of cfg: spawn the workers first, so they start (imports,
+        # envs) while the store is created. (Elsewhere the store decides what is left, possibly nothing.)
+        pool = start_pool(min(cfg.workers, cfg.total_episodes), warm_up, plan_episodes([new_run(cfg)]))
+    try:
+        return _record_into_store(cfg, recorder, warm_up, pool, t0)
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=False, cancel_futures=True)  # the workers exit while the summary is made
+
+
+def _record_into_store(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[EpisodeTask]], None] | None,
+                       pool: ProcessPoolExecutor | None, t0: float) -> dict:
+    frames, commits, first = 0, 0, None
     with open_or_create(cfg) as writer:
         runs = writer.attrs["runs"]
         todo = plan_episodes(runs)[writer.num_episodes:]
@@ -161,7 +190,7 @@ def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[Epis
 
         with bar:
             try:
-                batches = record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address, warm_up)
+                batches = record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address, warm_up, pool)
                 for batch in _checked(batches, todo):
                     pending.extend(batch)
                     frames += sum(len(r) for r in batch)
