@@ -217,14 +217,17 @@ def run(cfg: BenchConfig) -> list[dict]:
             rate, per_cpu_s = raw_step_rate(variants, cfg.raw_steps)
             rows.append({"round": k, "mode": "raw control steps (no env, no writing)", "kind": "raw",
                          "frames": cfg.raw_steps * len(variants), "rate": rate, "per_cpu_s": per_cpu_s})
-            if cfg.parallel_raw:
-                for n in sorted({1, *(w for w in counts if w > 1)}):
+            # Ordered by load: what keeps one core busy, then what keeps n cores busy. (A collection right
+            # after a 2-process run came out ~15% slower here: the host seems to clock down under load.)
+            for n in sorted({1, *counts}):
+                if cfg.parallel_raw:
                     rows.append({"round": k, "mode": f"parallel raw, {n} process{'es' if n > 1 else ''}",
                                  "kind": "parallel", "processes": n, "frames": n * cfg.raw_steps * len(variants),
                                  "rate": parallel_raw_rate(variants, cfg.raw_steps, n)})
-            for backend in cfg.backends.split(","):
-                for workers in counts:
-                    rows.append({"round": k, "kind": "collect", **_collect_row(cfg, root, backend, workers)})
+                for backend in cfg.backends.split(","):
+                    for workers in counts:
+                        if max(workers, 1) == n:
+                            rows.append({"round": k, "kind": "collect", **_collect_row(cfg, root, backend, workers)})
     finally:
         if not cfg.out:
             shutil.rmtree(root, ignore_errors=True)
@@ -293,6 +296,9 @@ def _best_ratios(rows: list[dict]) -> dict[str, float]:
             out[f"{w} workers / 1, sustained"] = best("collect", "sustained", backend="process", workers=w) / one_sustained
         if best("parallel", processes=w) is not None and best("parallel", processes=1) is not None:
             out[f"parallel raw, {w} processes / 1"] = best("parallel", processes=w) / best("parallel", processes=1)
+            if f"{w} workers / 1, end to end" in out:
+                out[f"{w} workers' end-to-end speed-up / the parallel raw one"] = (
+                    out[f"{w} workers / 1, end to end"] / out[f"parallel raw, {w} processes / 1"])
     return out
 
 
@@ -315,6 +321,8 @@ def _ratios(rows: list[dict]) -> dict[str, list[float]]:
                 out.setdefault(f"{w} workers / 1, sustained", []).append(r["sustained"] / one["sustained"])
                 if w in par and 1 in par:
                     out.setdefault(f"parallel raw, {w} processes / 1", []).append(par[w] / par[1])
+                    out.setdefault(f"{w} workers' end-to-end speed-up / the parallel raw one", []).append(
+                        r["rate"] / one["rate"] / (par[w] / par[1]))
     return out
 
 
