@@ -204,7 +204,8 @@ def _cpu_s() -> tuple[float, float]:
 
 
 def run(cfg: BenchConfig) -> list[dict]:
-    """Every row of every round: the raw rate, the parallel raw rates, then each backend x worker count."""
+    """The paired ratios, then every row of every round: the raw rate in this process, then per process
+    count n the raw loop in n processes at once and the collections with n workers (each backend)."""
     variants = cfg.variants.split(",")
     counts = cfg.worker_counts
     rows = []
