@@ -9,8 +9,6 @@ import sys
 from collections.abc import Sequence
 from typing import TypeVar
 
-import tyro
-
 T = TypeVar("T")
 _BOX = re.compile(r"[\u2500-\u257f]")  # rich's box-drawing characters
 
@@ -18,6 +16,10 @@ _BOX = re.compile(r"[\u2500-\u257f]")  # rich's box-drawing characters
 def parse(cls: type[T], argv: Sequence[str] | None, prog: str) -> T:
     """tyro's parse of `argv` into `cls`; a parse or validation error becomes one line on stderr and
     exit status 2 (tyro itself draws a multi-line box)."""
+    # Imported here: spawned collection workers import the command's module (this one among them) and
+    # need no parser (tyro takes ~70 ms to import).
+    import tyro
+
     captured = io.StringIO()
     try:
         with contextlib.redirect_stderr(captured):
