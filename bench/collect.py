@@ -96,6 +96,13 @@ class BenchConfig:
         return [int(w) for w in self.workers.split(",")]
 
 
+def _bare_steps(sim, follower, steps: int) -> None:
+    """The raw control step, `steps` times: observe -> act -> step (no env, no recording)."""
+    for _ in range(steps):
+        obs = sim.observe()
+        sim.step(follower.act(obs.image, obs.line_sensors))
+
+
 def _raw_loop(variants: Sequence[str], steps: int, barrier=None) -> tuple[float, float]:
     """(wall s, CPU s) of `steps` bare control steps observe -> act -> step on each of `variants`;
     the simulators are built before `barrier` (if any) is passed and the clock starts."""
@@ -108,9 +115,7 @@ def _raw_loop(variants: Sequence[str], steps: int, barrier=None) -> tuple[float,
             barrier.wait()
         t0, c0 = time.perf_counter(), time.process_time()
         for sim, follower in zip(sims, followers):
-            for _ in range(steps):
-                obs = sim.observe()
-                sim.step(follower.act(obs.image, obs.line_sensors))
+            _bare_steps(sim, follower, steps)
         return time.perf_counter() - t0, time.process_time() - c0
     finally:
         for sim in sims:
@@ -167,9 +172,7 @@ def paired_overhead(variants: Sequence[str], steps: int, pairs: int) -> list[flo
             follower = LineFollower(controller_config(task.explore), sim.config.car, sim.config.camera,
                                     seed=task.controller_seed)
             t0 = time.perf_counter()
-            for _ in range(n):
-                obs = sim.observe()
-                sim.step(follower.act(obs.image, obs.line_sensors))
+            _bare_steps(sim, follower, n)
             return (time.perf_counter() - t0) / n
 
         def recorded(task) -> tuple[float, int]:
@@ -278,52 +281,54 @@ def _baseline(rows: list[dict]) -> float:
     return max(r["rate"] for r in rows if r["kind"] == "raw" or (r["kind"] == "parallel" and r["processes"] == 1))
 
 
-def _best_ratios(rows: list[dict]) -> dict[str, float]:
-    """The same ratios from each measurement's fastest round (the least disturbed, as `timeit` reads it)."""
-    def best(kind: str, key: str = "rate", **match) -> float | None:
-        rates = [r[key] for r in rows if r["kind"] == kind and all(r.get(k) == v for k, v in match.items())]
-        return max(rates) if rates else None
+def _fastest(rows: list[dict]) -> list[dict]:
+    """One pseudo-round of each measurement's fastest round (the least disturbed, as `timeit` reads it):
+    per mode its row of the highest rate, with the highest sustained rate over the rounds."""
+    out = []
+    for mode in dict.fromkeys(r["mode"] for r in rows):
+        same = [r for r in rows if r["mode"] == mode]
+        row = dict(max(same, key=lambda r: r["rate"]))
+        if row.get("sustained") is not None:
+            row["sustained"] = max(r["sustained"] for r in same)
+        out.append(row)
+    return out
 
+
+def _process_row(mine: list[dict], workers: int) -> dict | None:
+    """The process backend's collection row with `workers` among one round's rows."""
+    return next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == workers),
+                None)
+
+
+def _round_ratios(mine: list[dict]) -> dict[str, float]:
+    """Of one round: 1 worker's sustained and end-to-end rate over raw, each W's rate over 1 worker's,
+    the parallel raw ceiling for W, and W's end-to-end speed-up over that ceiling."""
     out: dict[str, float] = {}
-    raw = _baseline(rows)
-    one = best("collect", backend="process", workers=1)
-    one_sustained = best("collect", "sustained", backend="process", workers=1)
-    if one is not None:
-        out["1 worker sustained / raw"] = one_sustained / raw
-        out["1 worker end to end / raw"] = one / raw
-    for w in sorted({r["workers"] for r in rows if r["kind"] == "collect" and r["workers"] > 1}):
-        if one is not None and best("collect", backend="process", workers=w) is not None:
-            out[f"{w} workers / 1, end to end"] = best("collect", backend="process", workers=w) / one
-            out[f"{w} workers / 1, sustained"] = best("collect", "sustained", backend="process", workers=w) / one_sustained
-        if best("parallel", processes=w) is not None and best("parallel", processes=1) is not None:
-            out[f"parallel raw, {w} processes / 1"] = best("parallel", processes=w) / best("parallel", processes=1)
-            if f"{w} workers / 1, end to end" in out:
+    raw = _baseline(mine)
+    one = _process_row(mine, 1)
+    par = {r["processes"]: r["rate"] for r in mine if r["kind"] == "parallel"}
+    if one is None:
+        return out
+    out["1 worker sustained / raw"] = one["sustained"] / raw
+    out["1 worker end to end / raw"] = one["rate"] / raw
+    for r in mine:
+        if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] > 1:
+            w = r["workers"]
+            out[f"{w} workers / 1, end to end"] = r["rate"] / one["rate"]
+            out[f"{w} workers / 1, sustained"] = r["sustained"] / one["sustained"]
+            if w in par and 1 in par:
+                out[f"parallel raw, {w} processes / 1"] = par[w] / par[1]
                 out[f"{w} workers' end-to-end speed-up / the parallel raw one"] = (
-                    out[f"{w} workers / 1, end to end"] / out[f"parallel raw, {w} processes / 1"])
+                    r["rate"] / one["rate"] / (par[w] / par[1]))
     return out
 
 
 def _ratios(rows: list[dict]) -> dict[str, list[float]]:
-    """Per round: 1 worker's sustained and end-to-end rate over raw, each W's rate over 1 worker's,
-    and the parallel raw ceiling for W."""
+    """`_round_ratios` of every round, as lists over the rounds."""
     out: dict[str, list[float]] = {}
     for k in sorted({r["round"] for r in rows}):
-        mine = [r for r in rows if r["round"] == k]
-        raw = _baseline(mine)
-        one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
-        par = {r["processes"]: r["rate"] for r in mine if r["kind"] == "parallel"}
-        if one is not None:
-            out.setdefault("1 worker sustained / raw", []).append(one["sustained"] / raw)
-            out.setdefault("1 worker end to end / raw", []).append(one["rate"] / raw)
-        for r in mine:
-            if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] > 1 and one is not None:
-                w = r["workers"]
-                out.setdefault(f"{w} workers / 1, end to end", []).append(r["rate"] / one["rate"])
-                out.setdefault(f"{w} workers / 1, sustained", []).append(r["sustained"] / one["sustained"])
-                if w in par and 1 in par:
-                    out.setdefault(f"parallel raw, {w} processes / 1", []).append(par[w] / par[1])
-                    out.setdefault(f"{w} workers' end-to-end speed-up / the parallel raw one", []).append(
-                        r["rate"] / one["rate"] / (par[w] / par[1]))
+        for name, value in _round_ratios([r for r in rows if r["round"] == k]).items():
+            out.setdefault(name, []).append(value)
     return out
 
 
@@ -338,12 +343,13 @@ def format_table(rows: list[dict]) -> str:
     paired = next((r for r in rows if r["kind"] == "paired"), None)
     rows = [r for r in rows if r["kind"] != "paired"]
     lines = ["| round | mode | frames | commits | wall s | CPU s parent + workers | frames per CPU s "
-             "| frames/s end to end | frames/s sustained | sustained / raw (the faster raw row) | vs workers=1 (end to end, sustained) |",
+             "| frames/s end to end | frames/s sustained | sustained / raw (the faster raw row) "
+             "| vs workers=1 (end to end, sustained) |",
              "|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for k in sorted({r["round"] for r in rows}):
         mine = [r for r in rows if r["round"] == k]
         raw = _baseline(mine)
-        one = next((r for r in mine if r["kind"] == "collect" and r["backend"] == "process" and r["workers"] == 1), None)
+        one = _process_row(mine, 1)
         par_one = next((r for r in mine if r["kind"] == "parallel" and r["processes"] == 1), None)
         for r in mine:
             if r["kind"] == "raw":
@@ -362,14 +368,13 @@ def format_table(rows: list[dict]) -> str:
                              f"| {per_cpu} | {r['rate']:.0f} | {r['sustained']:.0f} | {r['sustained'] / raw:.2f} "
                              f"| {vs_one} |")
         for r in mine:
-            twin = next((p for p in mine if p["kind"] == "collect" and p["backend"] == "process"
-                         and p["workers"] == r.get("workers")), None)
+            twin = _process_row(mine, r.get("workers"))
             if r.get("backend") == "ray" and twin is not None:
                 per_episode_ms = (r["seconds"] - twin["seconds"]) / max(r["episodes"], 1) * 1e3
                 lines.append(f"|  | Ray, workers={r['workers']}: start-up {r['ray_start_s']:.1f} s (not in the row), "
                              f"then {per_episode_ms:+.0f} ms per episode against the process backend "
                              f"({r['rate'] / twin['rate']:.2f}x its end-to-end rate) | | | | | | | | | |")
-    ratios, best = _ratios(rows), _best_ratios(rows)
+    ratios, best = _ratios(rows), _round_ratios(_fastest(rows))
     if ratios:
         lines += ["", f"Over {len({r['round'] for r in rows})} rounds: the median of the rounds' own ratios, each "
                   "round's ratio, and the ratio of each measurement's fastest round:", ""]

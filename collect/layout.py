@@ -110,7 +110,8 @@ def open_arrays(path: str | Path, group: zarr.Group, commit: dict) -> dict[str, 
     return arrays
 
 
-def read_all_committed(path: str | Path, arrays: dict[str, zarr.Array], counts: dict[str, int]) -> dict[str, np.ndarray]:
+def read_all_committed(path: str | Path, arrays: dict[str, zarr.Array],
+                       counts: dict[str, int]) -> dict[str, np.ndarray]:
     """The first `counts[name]` entries of each named array, loaded in one round trip to zarr's event
     loop (its overhead per call, ~5 ms, not I/O, dominates small stores); unreadable chunks are a
     DatasetError naming the first array that failed."""
@@ -132,11 +133,8 @@ def read_all_committed(path: str | Path, arrays: dict[str, zarr.Array], counts: 
 
 
 def read_committed(path: str | Path, arr: zarr.Array, name: str, count: int) -> np.ndarray:
-    """The first `count` entries of an array, loaded; unreadable chunks are a DatasetError."""
-    try:
-        return np.asarray(arr[:count])
-    except Exception as err:
-        raise DatasetError(f"{path}: corrupt store, cannot read {name} ({_one_line(err)})") from None
+    """The first `count` entries of one array (see `read_all_committed`)."""
+    return read_all_committed(path, {name: arr}, {name: count})[name]
 
 
 def check_episode_ends(path: str | Path, ends: np.ndarray, num_frames: int) -> None:

@@ -156,7 +156,8 @@ def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[Epis
     if cfg.backend == "process" and cfg.workers > 0 and (cfg.overwrite or is_vacant(as_location(cfg.out))):
         # A new store will record every episode of cfg: spawn the workers first, so they start (imports,
         # envs) while the store is created. (Elsewhere the store decides what is left, possibly nothing.)
-        pool = start_pool(min(cfg.workers, cfg.total_episodes), warm_up, plan_episodes([new_run(cfg)]))
+        tasks = plan_episodes([{"config": cfg.dataset_config()}])
+        pool = start_pool(min(cfg.workers, len(tasks)), warm_up, tasks)
     try:
         return _record_into_store(cfg, recorder, warm_up, pool, t0)
     finally:

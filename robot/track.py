@@ -317,8 +317,7 @@ class TrackRaster:
 
 
 def _dash_mask(line: Line, s_m: np.ndarray) -> np.ndarray:
-    if line.dash_m is None:
-        return np.ones_like(s_m, dtype=bool)
+    """Which arc lengths `s_m` along a dashed line (`line.dash_m` set) fall in an "on" part."""
     on, off = line.dash_m
     return np.mod(s_m, on + off) < on
 

@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from robot import CarSpec, Simulator, make_track
+from robot import CarSpec, ControllerConfig, LineFollower, Simulator, make_track
 from robot.car import car_urdf, shipped_urdf_path
 
 
@@ -82,10 +82,7 @@ def test_body_kinematics_round_trip():
 
 def _drive(sim: Simulator, steps: int, seed: int) -> np.ndarray:
     """(steps, 5) pose and measured wheel velocities of a line-following drive with exploration noise."""
-    from collect.config import controller_config  # the recorder's controller settings
-    from robot import LineFollower
-
-    follower = LineFollower(controller_config(True), sim.config.car, sim.config.camera, seed=seed)
+    follower = LineFollower(ControllerConfig(), sim.config.car, sim.config.camera, seed=seed)
     rows = []
     for _ in range(steps):
         o = sim.observe()
