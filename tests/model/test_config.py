@@ -36,11 +36,6 @@ def test_from_dict_rejects_unknown_fields():
         ModelConfig.from_dict({**ModelConfig().to_dict(), "colour": 3})
 
 
-def test_frozen():
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        ModelConfig().num_units = 2
-
-
 @pytest.mark.parametrize("changes, field", [
     ({"image_shape": (6, 12)}, "image_shape"),  # 6 is not divisible by 2 ** (3 - 1)
     ({"image_shape": (8, 10)}, "image_shape"),

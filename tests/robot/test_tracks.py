@@ -29,23 +29,23 @@ def _painted(track):
 
 def test_variants_differ_from_base_only_inside_the_region():
     base = _painted(make_track("base"))
-    ys, xs = np.mgrid[0 : base.cells.shape[0], 0 : base.cells.shape[1]]
-    x = base.origin_m[0] + (xs + 0.5) * base.res_m
-    y = base.origin_m[1] + (ys + 0.5) * base.res_m
     (rx0, rx1), (ry0, ry1) = VARIANT_REGION.x_range_m, VARIANT_REGION.y_range_m
-    inside = (x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1)
     for name in ("variant1", "variant2", "variant3"):
         painted = _painted(make_track(name))
-        # Same bounds with a generous margin, so the grids align cell for cell.
-        assert painted.origin_m == pytest.approx(base.origin_m) or painted.cells.shape != base.cells.shape
-        h = min(painted.cells.shape[0], base.cells.shape[0])
-        w = min(painted.cells.shape[1], base.cells.shape[1])
-        oy = round((painted.origin_m[1] - base.origin_m[1]) / base.res_m)
-        ox = round((painted.origin_m[0] - base.origin_m[0]) / base.res_m)
-        assert ox == 0
-        a = np.zeros_like(base.cells)
-        a[oy : oy + h, :w] = painted.cells[:h, :w] if oy >= 0 else painted.cells[-oy : -oy + h, :w]
-        differ = a != base.cells
+        # A variant bends only the top straight, so its lowest and leftmost points, and with them the
+        # raster's origin and width, are the base's; only its height may differ (variant1 bulges up).
+        assert painted.origin_m == base.origin_m, name
+        assert painted.cells.shape[1] == base.cells.shape[1], name
+        rows = max(painted.cells.shape[0], base.cells.shape[0])
+        a = np.zeros((rows, base.cells.shape[1]), dtype=bool)  # both grids, cell for cell, padded upwards
+        b = np.zeros_like(a)
+        a[: painted.cells.shape[0]] = painted.cells
+        b[: base.cells.shape[0]] = base.cells
+        ys, xs = np.mgrid[0:rows, 0 : a.shape[1]]
+        x = base.origin_m[0] + (xs + 0.5) * base.res_m
+        y = base.origin_m[1] + (ys + 0.5) * base.res_m
+        inside = (x >= rx0) & (x <= rx1) & (y >= ry0) & (y <= ry1)
+        differ = a != b
         assert differ[inside].sum() > 100, name
         assert differ[~inside].sum() == 0, name
 

@@ -10,9 +10,9 @@ from model import MODEL_NAMES
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.cli import main as train_main
 from train.config import TrainConfig
-from train.evaluate import EvalConfig
+from train.evaluate import EvalConfig, load_model
 from train.evaluate import run as evaluate
-from train.trainer import TrainingError, run
+from train.trainer import TrainingError, frames_to_tensor, run
 
 
 def _cfg(data, out, **kw):
@@ -115,9 +115,31 @@ def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
         sq += ((frames[1:] - frames[:-1]) ** 2).sum()
         n += frames[1:].size
     assert report["models"]["copy_last"]["mse_soft"] == pytest.approx(sq / n)
-    # Rolling copy-last out changes nothing: every horizon scores the same frames as at k = 1 or worse.
+    # Rolling copy-last out feeds its own prediction back, which is the last frame it saw: every horizon h
+    # of a rollout starting at k predicts frame k + h by frame k - 1, soft or binarised alike.
+    horizon, every = 5, 20
+    roll, starts = np.zeros(horizon), 0
+    for e in report["episodes"]:
+        frames = ds.episode(e)["observation.image"].astype(np.float64)
+        for k in range(every, len(frames) - horizon + 1, every):
+            starts += 1
+            roll += [((frames[k + h] - frames[k - 1]) ** 2).sum() for h in range(horizon)]
+    expected = roll / (starts * frames[0].size)
+    assert report["models"]["copy_last"]["frames"]["rollout_starts"] == starts > 0
+    assert report["models"]["copy_last"]["rollout_mse_soft"] == pytest.approx(expected)
+    assert report["models"]["copy_last"]["rollout_mse_binary"] == pytest.approx(expected)
+    # A trained model's first rollout step is its next-frame prediction, stepped as in the whole-sequence pass.
+    model, _ = load_model(tmp_path / "m")
+    sq = 0.0
+    for e in report["episodes"]:
+        frames = ds.episode(e)["observation.image"]
+        actions = torch.from_numpy(ds.episode(e)["action"].astype(np.float32))[None]  # (1, T, A)
+        with torch.no_grad():
+            predictions = model(frames_to_tensor(frames[None]), actions).predictions[0, :, 0].double().numpy()
+        sq += sum(((predictions[k] - frames[k]) ** 2).sum() for k in range(every, len(frames) - horizon + 1, every))
+    assert report["models"]["mtafa"]["rollout_mse_soft"][0] == pytest.approx(sq / (starts * frames[0].size), rel=1e-4)
     for m in report["models"].values():
-        assert len(m["rollout_mse_soft"]) == 5 and all(math.isfinite(v) for v in m["rollout_mse_soft"])
+        assert len(m["rollout_mse_soft"]) == horizon and all(math.isfinite(v) for v in m["rollout_mse_soft"])
     assert report["goals"] and {g["baseline"] for g in report["goals"]} >= {"copy_last", "prednet"}
 
 
