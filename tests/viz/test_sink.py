@@ -1,7 +1,6 @@
 import json
 import socket
 import subprocess
-import time
 
 import numpy as np
 import pytest
@@ -72,18 +71,23 @@ def test_none_sink_writes_nothing_and_loggers_accept_it(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_connect_streams_to_a_server_and_still_writes_the_file(rrd_dir):
+def _flush_warnings(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.name == sink.__name__ and "flush" in r.getMessage()]
+
+
+def test_connect_streams_to_a_server_and_still_writes_the_file(rrd_dir, caplog):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     server = rr.RecordingStream("linetracer-test-server")
     url = server.serve_grpc(grpc_port=port)
     try:
-        start = time.perf_counter()
         with sink.open_recording("linetracer-test", f"connect 127.0.0.1:{port}", rrd_dir / "live.rrd") as opened:
             opened.stream.send_columns("x", indexes=[rr.TimeColumn(paths.TIMELINE_STEP, sequence=np.arange(5))],
                                        columns=rr.Scalars.columns(scalars=np.arange(5.0)), strict=True)
-        assert time.perf_counter() - start < 5.0  # a server that answers is not waited on
+        # Closing flushed every message to the server: a flush that times out (nothing listening, or a
+        # server that never answers) is logged as a warning instead.
+        assert _flush_warnings(caplog) == []
         assert url.endswith(f":{port}/proxy")
     finally:
         server.disconnect()
@@ -103,7 +107,7 @@ def test_verify_rejects_truncated_and_foreign_files(rrd_dir):
         assert not ok and message, name
 
 
-def test_spawn_starts_a_viewer_then_streams_to_its_port(rrd_dir, monkeypatch):
+def test_spawn_starts_a_viewer_then_streams_to_its_port(rrd_dir, monkeypatch, caplog):
     # No display here: a gRPC server on a free port stands in for the viewer that rr.spawn would start.
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -118,10 +122,9 @@ def test_spawn_starts_a_viewer_then_streams_to_its_port(rrd_dir, monkeypatch):
     monkeypatch.setattr(sink, "DEFAULT_VIEWER_PORT", port)
     monkeypatch.setattr(sink.rr, "spawn", fake_spawn)
     try:
-        start = time.perf_counter()
         with sink.open_recording("linetracer-test", "spawn", rrd_dir / "spawned.rrd") as opened:
             TrainingLogger(opened.stream, 1, 1).log_validation_loss(0, 1.0)
-        assert time.perf_counter() - start < 5.0  # it reached the server: nothing left to wait for
+        assert _flush_warnings(caplog) == []  # it reached the stand-in's port: the flush completed
     finally:
         stand_in.disconnect()
     assert calls == [(port, False)]  # the stream, not rr.spawn, connects: the file sink stays beside it
