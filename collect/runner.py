@@ -13,6 +13,7 @@ from __future__ import annotations
 import itertools
 import logging
 import multiprocessing
+import os
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -188,6 +189,11 @@ def _record_into_store(cfg: CollectConfig, recorder: Recorder, warm_up: Callable
             writer.append(records)
             commits += 1
             last_commit = time.perf_counter()
+            # Fault hook for the kill-and-resume test (tests/collect/test_cli.py): with
+            # LINETRACER_FAULT_AFTER_COMMITS=N set, the writer dies right after its Nth commit, as a SIGKILL
+            # would (no cleanup, no final commit; exit status 137 = 128 + SIGKILL).
+            if os.environ.get("LINETRACER_FAULT_AFTER_COMMITS") == str(commits):
+                os._exit(137)
 
         with bar:
             try:

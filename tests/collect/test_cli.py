@@ -5,7 +5,7 @@ import os
 import signal
 import subprocess
 import sys
-import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -16,17 +16,10 @@ from collect.cli import main as collect_main
 from collect.inspect import main as inspect_main
 from tests.collect.conftest import assert_same_arrays, make_fake
 
-# After seeing a new commit: kill at once (recording the next episode), or a little later (which may
-# land in the middle of writing one).
-KILL_DELAYS_S = (0.0, 0.04)
+# The writer's fault hook (collect/runner.py): the collection dies, as under SIGKILL, after N commits.
+FAULT_ENV = "LINETRACER_FAULT_AFTER_COMMITS"
+FAULT_EXIT = 137
 REAL = dict(variants="base,junction,random", episodes=2, steps=150, seed=11, progress=False)
-
-
-def _committed(path: Path) -> int:
-    try:
-        return json.loads((path / "zarr.json").read_text())["attributes"]["commit"]["num_episodes"]
-    except (FileNotFoundError, KeyError, json.JSONDecodeError):
-        return 0
 
 
 def _collect_cmd(path: Path, workers: int) -> list[str]:
@@ -48,35 +41,48 @@ def reference(tmp_path_factory) -> Path:
     return path
 
 
-def test_sigkill_and_resume_gives_the_uninterrupted_arrays(reference, tmp_path):
+def _collect_until_fault(path: Path, workers: int, commits: int) -> subprocess.CompletedProcess:
+    # stderr to a file, not a pipe: a worker the dead writer left behind would hold a pipe open.
+    log = path.with_name(f"{path.name}.{commits}.{workers}.stderr")
+    with log.open("w") as err:
+        proc = subprocess.Popen(_collect_cmd(path, workers), stdout=subprocess.DEVNULL, stderr=err,
+                                start_new_session=True, env={**os.environ, FAULT_ENV: str(commits)})
+        try:
+            proc.wait(timeout=120)
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)  # that worker, so no process outlives the test
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    return subprocess.CompletedProcess(proc.args, proc.returncode, None, log.read_text())
+
+
+def _variant_counts(path: Path) -> dict[str, int]:
+    ds = open_dataset(path)
+    return dict(Counter(ds.episode_info(e)["variant"] for e in range(ds.num_episodes)))
+
+
+def test_a_writer_killed_after_a_commit_resumes_to_the_uninterrupted_arrays(reference, tmp_path):
     path = tmp_path / "killed.zarr"
     total = open_dataset(reference).num_episodes
-    kills, seen = 0, []
-    while kills < 2:
-        proc = subprocess.Popen(_collect_cmd(path, workers=1), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                start_new_session=True)
-        start = _committed(path)
-        deadline = time.monotonic() + 60
-        while _committed(path) <= start and proc.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.005)
-        time.sleep(KILL_DELAYS_S[kills])  # kill at another point of the commit cycle each time
-        if proc.poll() is not None:  # finished before a kill: nothing left to interrupt
-            break
-        proc.send_signal(signal.SIGKILL)  # the parent, the writer, mid-run
-        proc.wait()
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)  # and its worker, so no process outlives the test
-        except ProcessLookupError:
-            pass
-        kills += 1
-        ds = open_dataset(path)  # opens, with only whole episodes
-        assert start < ds.num_episodes < total
-        seen.append(ds.num_episodes)
-    assert seen == sorted(set(seen))
-    assert kills >= 1, "the collection finished before it could be killed"
-    done = subprocess.run(_collect_cmd(path, workers=1), capture_output=True, text=True, timeout=120)
+    # With one worker, the first commit holds the first episode and whichever of the (at most 4) in
+    # flight behind it are done: at least one episode, and not all six.
+    died = _collect_until_fault(path, workers=1, commits=1)
+    assert died.returncode == FAULT_EXIT, died.stderr
+    first = open_dataset(path).num_episodes  # opens, with only whole episodes
+    assert 1 <= first < total
+    # Resumed in-process (a commit per episode), killed again after one commit: exactly one more.
+    died = _collect_until_fault(path, workers=0, commits=1)
+    assert died.returncode == FAULT_EXIT, died.stderr
+    assert "already committed" in died.stderr
+    assert open_dataset(path).num_episodes == first + 1 < total
+    done = subprocess.run(_collect_cmd(path, workers=1), capture_output=True, text=True, timeout=120,
+                          env={k: v for k, v in os.environ.items() if k != FAULT_ENV})
     assert done.returncode == 0, done.stderr
-    assert "already committed" in done.stderr
+    assert f"{first + 1} of {total} episodes already committed" in done.stderr
+    # Episodes are conserved across the kills: none lost, none recorded twice.
+    assert _variant_counts(path) == _variant_counts(reference) == {"base": 2, "junction": 2, "random": 2}
     assert_same_arrays(path, reference)
     assert open_dataset(path).fingerprint() == open_dataset(reference).fingerprint()
 
