@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import asdict, dataclass
 from typing import Literal
 
-from robot import TRACK_NAMES, ControllerConfig, SimConfig
+from collect.tracks import is_track_file, read_track_file, variant_name
+from robot import TRACK_NAMES, ControllerConfig, FamilyConfig, SimConfig
 
 DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
 MAX_WORKERS = 64
@@ -28,7 +30,9 @@ class CollectConfig:
     """Dataset directory (a zarr v3 store), or a URL fsspec understands (s3://bucket/lt.zarr; one writer
     at a time there, see collect/store.py); created if missing, resumed if it holds this config."""
     variants: str = DEFAULT_VARIANTS
-    """Comma-separated track variants, from: base, variant1, variant2, variant3, junction, random."""
+    """Comma-separated track variants, from: base, variant1, variant2, variant3, junction, random,
+    procedural, and .json track files (robot.Track.to_dict layout; a file is the variant named by its stem,
+    its JSON is stored in the dataset config)."""
     episodes: int = 4
     """Episodes per listed variant."""
     steps: int = 1000
@@ -52,7 +56,11 @@ class CollectConfig:
     start: Literal["default", "random"] = "default"
     """Where the car starts: the track's start pose, or a random pose on the line."""
     track_seed: int | None = None
-    """Procedural track seed for the `random` variant; by default each random episode draws its own."""
+    """Track seed of the `random` and `procedural` variants; by default each of their episodes draws its own."""
+    family: FamilyConfig = FamilyConfig()
+    """The line family the `procedural` variant draws its tracks from (robot.FamilyConfig): each range
+    (lo, hi) is drawn uniformly per track, lo == hi fixes it, a probability 0 turns its feature off. Only
+    with a `procedural` variant."""
     explore: bool = True
     """Exploration noise of the controller (speed/gain draws, OU perturbation); off gives plain following."""
     lost_line_timeout_s: float = 1.0
@@ -67,18 +75,36 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if not str(self.out).strip():
             raise ValueError(f"CollectConfig.out must be a path, got {self.out!r}")
-        names = self.variants if isinstance(self.variants, (tuple, list)) else str(self.variants).split(",")
-        names = tuple(n.strip() for n in names if n.strip())
-        if not names:
+        specs = self.variants if isinstance(self.variants, (tuple, list)) else str(self.variants).split(",")
+        specs = tuple(n.strip() for n in specs if n.strip())
+        if not specs:
             raise ValueError(f"CollectConfig.variants must list at least one variant, got {self.variants!r}")
-        unknown = [n for n in names if n not in TRACK_NAMES]
-        if unknown:
-            raise ValueError(
-                f"CollectConfig.variants: unknown variant {unknown[0]!r} (known: {', '.join(TRACK_NAMES)})"
-            )
+        names, track_files = [], {}
+        for spec in specs:
+            if is_track_file(spec):
+                name = variant_name(spec)
+                if name in TRACK_NAMES:
+                    raise ValueError(f"CollectConfig.variants: {spec} would record as variant {name!r}, the name of "
+                                     "a built-in track; rename the file")
+                if name in track_files:
+                    raise ValueError(f"CollectConfig.variants: two track files named {name!r} (a .json variant is "
+                                     "named by its file stem); rename one")
+                try:
+                    track_files[name] = read_track_file(spec)
+                except ValueError as err:
+                    raise ValueError(f"CollectConfig.variants: {err}") from None
+            elif spec not in TRACK_NAMES:
+                raise ValueError(f"CollectConfig.variants: unknown variant {spec!r} (known: {', '.join(TRACK_NAMES)}, "
+                                 "or a .json track file)")
+            else:
+                name = spec
+            names.append(name)
         if len(set(names)) != len(names):
-            raise ValueError(f"CollectConfig.variants lists a variant twice: {','.join(names)}")
-        object.__setattr__(self, "variants", ",".join(names))
+            raise ValueError(f"CollectConfig.variants lists a variant twice: {','.join(specs)}")
+        object.__setattr__(self, "variants", ",".join(specs))
+        object.__setattr__(self, "_names", tuple(names))
+        # The JSON of each .json variant, read once here: the dataset config carries it from now on.
+        object.__setattr__(self, "_track_files", track_files)
         for name, low in (("episodes", 1), ("steps", 1), ("seed", 0), ("workers", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
@@ -95,6 +121,10 @@ class CollectConfig:
             raise ValueError("CollectConfig.ray_address needs backend 'ray'")
         if self.start not in ("default", "random"):
             raise ValueError(f"CollectConfig.start must be 'default' or 'random', got {self.start!r}")
+        if not isinstance(self.family, FamilyConfig):
+            raise ValueError(f"CollectConfig.family must be a robot.FamilyConfig, got {self.family!r}")
+        if self.family != FamilyConfig() and "procedural" not in names:
+            raise ValueError("CollectConfig.family is set but --variants lists no procedural variant to draw from it")
         if self.track_seed is not None and (not isinstance(self.track_seed, int) or self.track_seed < 0):
             raise ValueError(f"CollectConfig.track_seed must be an integer >= 0, got {self.track_seed!r}")
         if not (math.isfinite(self.lost_line_timeout_s) and self.lost_line_timeout_s > 0):
@@ -104,7 +134,13 @@ class CollectConfig:
 
     @property
     def variant_names(self) -> tuple[str, ...]:
-        return tuple(self.variants.split(","))
+        """The variants as recorded: built-in names, and the file stem of each .json variant."""
+        return self._names
+
+    @property
+    def track_files(self) -> dict[str, dict]:
+        """The JSON object of each .json variant's file, by variant name (read when the config was made)."""
+        return json.loads(json.dumps(self._track_files))
 
     def controller_config(self) -> ControllerConfig:
         return controller_config(self.explore)
@@ -117,6 +153,14 @@ class CollectConfig:
         and simulator settings they imply. Stored with every collection run."""
         fields = {k: v for k, v in asdict(self).items() if k not in _RUNTIME_FIELDS}
         fields["variants"] = list(self.variant_names)
+        # Only where used, so a config without .json variants stays what it was before they existed
+        # (and so does its datasets' fingerprint).
+        if self._track_files:
+            fields["track_files"] = self.track_files
+        if "procedural" in self.variant_names:
+            fields["family"] = self.family.to_dict()
+        else:
+            del fields["family"]
         return _jsonable({
             **fields,
             "controller": asdict(self.controller_config()),
@@ -126,6 +170,11 @@ class CollectConfig:
     @property
     def total_episodes(self) -> int:
         return self.episodes * len(self.variant_names)
+
+
+def family_config(stored: dict) -> FamilyConfig:
+    """The `FamilyConfig` of a dataset config's "family" entry (JSON lists back to tuples)."""
+    return FamilyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
 
 
 def controller_config(explore: bool) -> ControllerConfig:
@@ -155,11 +204,17 @@ def config_differences(stored: dict, requested: dict, prefix: str = "") -> list[
     for key in sorted(set(stored) | set(requested), key=order):
         name = f"{prefix}{key}"
         if key not in stored:
-            out.append(f"{name}: absent in the dataset, {requested[key]!r} requested")
+            out.append(f"{name}: absent in the dataset, {_short(requested[key])} requested")
         elif key not in requested:
-            out.append(f"{name}: {stored[key]!r} in the dataset, absent from this version")
+            out.append(f"{name}: {_short(stored[key])} in the dataset, absent from this version")
         elif isinstance(stored[key], dict) and isinstance(requested[key], dict):
             out.extend(config_differences(stored[key], requested[key], f"{name}."))
         elif stored[key] != requested[key]:
-            out.append(f"{name}: {stored[key]!r} in the dataset, {requested[key]!r} requested")
+            out.append(f"{name}: {_short(stored[key])} in the dataset, {_short(requested[key])} requested")
     return out
+
+
+def _short(value, limit: int = 60) -> str:
+    """repr of a config value, cut to `limit` characters (a track file's points would fill a screen)."""
+    text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."

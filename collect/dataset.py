@@ -123,7 +123,8 @@ class Dataset:
         return {key: arr[lo:hi] for key, arr in self.data.items()}
 
     def episode_info(self, i: int) -> dict:
-        """Facts about episode `i`: variant, track, seeds, laps, line losses, run, start and length."""
+        """Facts about episode `i`: variant, track, seeds, laps, line losses, run, start, length and the
+        track facts (line width, dashes, tightest turn, forks, crossings) where the store has them."""
         i = self._check_episode(i)
         m, v = self.meta, self.vocab
         return {
@@ -138,7 +139,18 @@ class Dataset:
             "run": int(m[keys.RUN][i]),
             "start": int(self.episode_starts[i]),
             "length": int(self.episode_ends[i] - self.episode_starts[i]),
+            # What its track draws; absent from stores written before these keys existed.
+            **{key: m[key][i].item() for key in keys.TRACK_FACT_SPECS if key in m},
         }
+
+    def track_file(self, variant: str) -> dict:
+        """The JSON object of a .json variant's track as it was recorded (`robot.Track.from_dict` builds
+        it): the dataset's own copy, so the file itself is not needed. KeyError for other variants."""
+        for run in reversed(self.runs):
+            files = run["config"].get("track_files", {})
+            if variant in files:
+                return files[variant]
+        raise KeyError(f"{self.path}: variant {variant!r} is not a .json variant of this dataset")
 
     # --- splits and windows ---------------------------------------------------------------------
     def split(self, val_fraction: float = 0.2, seed: int = 0, by: str = "episode",
@@ -200,7 +212,12 @@ class Dataset:
     def fingerprint(self) -> str:
         """A stable hex digest of what the dataset holds: how each run recorded (its config without the
         planned episode count, which may still grow), the vocabularies and every committed array's
-        bytes. Equal fingerprints mean equal training data (checkpoints record it)."""
+        bytes but the track facts' (`keys.TRACK_FACT_SPECS`). Equal fingerprints mean equal training data
+        (checkpoints record it).
+
+        The track facts are left out because the configs already determine them (they describe each
+        episode's track, which its variant, track seed and family fix), and because hashing them would
+        change the fingerprint of every dataset whose config predates them."""
         if self._fingerprint is None:
             h = hashlib.sha256()
             ident = {
@@ -210,7 +227,7 @@ class Dataset:
             }
             h.update(json.dumps(ident, sort_keys=True).encode())
             for group in (self.meta, self.data):
-                for key in sorted(group):
+                for key in sorted(k for k in group if k not in keys.TRACK_FACT_SPECS):
                     arr = np.ascontiguousarray(group[key])
                     h.update(f"{key}:{arr.dtype.str}:{arr.shape}".encode())
                     h.update(arr.tobytes())

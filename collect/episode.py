@@ -34,6 +34,9 @@ class EpisodeRecord:
     # Position in the collection plan; the writer checks it against the next index to commit.
     episode_index: int = -1
     run: int = 0
+    # What the episode's track draws, by `keys.TRACK_FACT_SPECS` key (see `collect.tracks.track_facts`);
+    # a key left out is stored as unknown (`keys.TRACK_FACT_UNKNOWN`).
+    track_facts: dict[str, float | int] = field(default_factory=dict)
     extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:

@@ -75,8 +75,33 @@ META_SPECS: dict[str, np.dtype] = {
     RUN: np.dtype(np.int16),
 }
 
+# --- per episode, what its track draws: meta/<key>, shape (E,) ------------------------------------
+# Computed from the episode's track (see `collect.tracks.track_facts`), for every variant. Stores
+# written before these keys existed lack the arrays: readers skip them, a writer adds them with
+# TRACK_FACT_UNKNOWN for the episodes already there.
+LINE_WIDTH = "line_width_m"  # painted width of the main line
+DASH_ON = "dash_on_m"  # painted length of a dash of the main line, 0 for a solid line
+DASH_OFF = "dash_off_m"  # gap between dashes of the main line, 0 for a solid line
+MIN_RADIUS = "min_radius_m"  # tightest turn of the main line (circumradius of consecutive vertices)
+FORKS = "forks"  # junctions of kind "fork"
+CROSSINGS = "crossings"  # junctions of kind "cross"
+
+TRACK_FACT_SPECS: dict[str, np.dtype] = {
+    LINE_WIDTH: np.dtype(np.float64),
+    DASH_ON: np.dtype(np.float64),
+    DASH_OFF: np.dtype(np.float64),
+    MIN_RADIUS: np.dtype(np.float64),
+    FORKS: np.dtype(np.int32),
+    CROSSINGS: np.dtype(np.int32),
+}
+TRACK_FACT_UNKNOWN = {LINE_WIDTH: np.nan, DASH_ON: np.nan, DASH_OFF: np.nan, MIN_RADIUS: np.nan, FORKS: -1, CROSSINGS: -1}
+
 # Vocabularies in root attrs["vocab"]: an index array stores positions in these lists. They only
 # ever grow, so an index written once keeps its meaning.
+# A new store's variant and track vocabularies start with these names (the built-in tracks of schema 1);
+# later names (procedural, .json variants) are appended when first recorded. Fixed here rather than taken
+# from robot.TRACK_NAMES so that a dataset of the same config keeps its vocabularies, and its fingerprint.
+INITIAL_TRACK_VOCAB = ("base", "variant1", "variant2", "variant3", "junction", "random")
 VOCAB_VARIANT = "variant"  # meta/variant
 VOCAB_TRACK = "track"  # meta/track
 VOCAB_LINE = "line"  # data/label.line

@@ -73,24 +73,34 @@ def array_names() -> list[str]:
         [f"{keys.DATA_GROUP}/{k}" for k in keys.DATA_SPECS]
         + [f"{keys.META_GROUP}/{k}" for k in keys.META_SPECS]
         + [f"{keys.META_GROUP}/{keys.EPISODE_ENDS}"]
+        + optional_array_names()
     )
+
+
+def optional_array_names() -> list[str]:
+    """The arrays that stores written before they existed lack (the track facts)."""
+    return [f"{keys.META_GROUP}/{k}" for k in keys.TRACK_FACT_SPECS]
 
 
 def _spec(name: str) -> tuple[tuple[int, ...], np.dtype]:
     group, key = name.split("/", 1)
     if group == keys.DATA_GROUP:
         return keys.DATA_SPECS[key]
-    return (), (keys.META_SPECS.get(key) or np.dtype(np.int64))
+    return (), (keys.META_SPECS.get(key) or keys.TRACK_FACT_SPECS.get(key) or np.dtype(np.int64))
 
 
 def open_arrays(path: str | Path, group: zarr.Group, commit: dict) -> dict[str, zarr.Array]:
-    """Every layout array, checked for dtype, shape and length against the commit."""
+    """Every layout array, checked for dtype, shape and length against the commit; the optional ones
+    (`optional_array_names`) only where the store has them."""
     arrays = {}
     n, e = commit["num_frames"], commit["num_episodes"]
+    optional = set(optional_array_names())
     for name in array_names():
         try:
             arr = group[name]
         except KeyError:
+            if name in optional:
+                continue
             raise DatasetError(f"{path}: corrupt store, array {name} is missing") from None
         except Exception as err:
             raise DatasetError(f"{path}: corrupt store, array {name} is unreadable ({_one_line(err)})") from None

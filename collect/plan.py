@@ -8,12 +8,13 @@ and growing --episodes only appends. The store's plan is its runs' plans one aft
 Seeds: variant v's k-th episode in the whole dataset gets the episode seed
 `SeedSequence([seed, crc32(v), k]).generate_state(1)[0]`; it depends on nothing else (not the worker
 that records it, not the other variants listed). The env is reset with it, and the controller seed and
-the `random` variant's track seed are drawn from `SeedSequence(episode seed)`.
+the track seed of a `random` or `procedural` episode are drawn from `SeedSequence(episode seed)`.
 """
 
 from __future__ import annotations
 
 import datetime
+import json
 import zlib
 from dataclasses import asdict, dataclass
 from importlib import metadata
@@ -21,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from collect.config import CollectConfig, config_differences
+from collect.config import CollectConfig, config_differences, family_config
 from collect.errors import DatasetError
+from robot import SEEDED_TRACK_NAMES, FamilyConfig
 
 NO_TRACK_SEED = -1
 _VERSIONED = ("linetracer", "numpy", "zarr", "pybullet", "gymnasium")
@@ -43,6 +45,11 @@ class EpisodeTask:
     start: str
     explore: bool
     lost_line_timeout_s: float
+    # A .json variant's track: its stored JSON object as canonical text (hashable, so it keys the
+    # worker's env); "" for the built-in tracks.
+    track_file: str = ""
+    # The line family of a procedural episode (robot.FamilyConfig); None for the other tracks.
+    family: FamilyConfig | None = None
 
 
 def episode_seed(seed: int, variant: str, k: int) -> int:
@@ -62,13 +69,15 @@ def plan_episodes(runs: list[dict]) -> list[EpisodeTask]:
     seen: dict[str, int] = {}
     for r, run in enumerate(runs):
         cfg = run["config"]
+        track_files = {name: json.dumps(data, sort_keys=True) for name, data in cfg.get("track_files", {}).items()}
+        family = family_config(cfg["family"]) if "family" in cfg else None
         for i in range(cfg["episodes"]):
             for variant in cfg["variants"]:
                 k = seen.get(variant, 0)
                 seen[variant] = k + 1
                 seed = episode_seed(cfg["seed"], variant, k)
                 controller_seed, drawn_track_seed = _child_seeds(seed)
-                if variant == "random":
+                if variant in SEEDED_TRACK_NAMES:
                     track_seed = drawn_track_seed if cfg["track_seed"] is None else cfg["track_seed"]
                 else:
                     track_seed = NO_TRACK_SEED
@@ -76,6 +85,7 @@ def plan_episodes(runs: list[dict]) -> list[EpisodeTask]:
                     episode_index=len(tasks), run=r, variant=variant, variant_episode=k, seed=seed,
                     controller_seed=controller_seed, track_seed=track_seed, steps=cfg["steps"],
                     start=cfg["start"], explore=cfg["explore"], lost_line_timeout_s=cfg["lost_line_timeout_s"],
+                    track_file=track_files.get(variant, ""), family=family if variant == "procedural" else None,
                 ))
     return tasks
 
@@ -97,6 +107,20 @@ def new_run(cfg: CollectConfig) -> dict:
     }
 
 
+def _check_track_files(path: str | Path, runs: list[dict], requested: dict) -> None:
+    """A .json variant already in the dataset must have the same track: its name would otherwise stand
+    for two tracks (neither resuming nor appending may change it)."""
+    for name, data in requested.get("track_files", {}).items():
+        for run in runs:
+            stored = run["config"].get("track_files", {}).get(name)
+            if stored is not None and stored != data:
+                raise DatasetError(
+                    f"{path}: the track file of variant {name!r} changed since the dataset recorded it; restore "
+                    "it (Dataset.track_file has the recorded copy), rename it to record a new variant, or pass "
+                    "--overwrite"
+                )
+
+
 def planned(runs: list[dict]) -> int:
     return sum(run["num_episodes"] for run in runs)
 
@@ -105,6 +129,7 @@ def reconcile(path: str | Path, runs: list[dict], committed: int, cfg: CollectCo
     """The runs after this command: unchanged (resume, or nothing to do), the last one grown, or one
     more run (`--append`). A different config without --append is a DatasetError naming what differs."""
     requested = cfg.dataset_config()
+    _check_track_files(path, runs, requested)
     matching = [r for r, run in enumerate(runs) if run["config"] == requested]
     if matching:
         if matching[-1] != len(runs) - 1 and committed < planned(runs):

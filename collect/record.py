@@ -7,7 +7,10 @@ an env between tracks would rebuild them every episode.
 
 from __future__ import annotations
 
+import json
 import logging
+import tempfile
+from pathlib import Path
 
 import numpy as np
 
@@ -15,6 +18,7 @@ from collect import keys
 from collect.config import controller_config
 from collect.episode import EpisodeRecord
 from collect.plan import NO_TRACK_SEED, EpisodeTask
+from collect.tracks import track_facts
 from envs import ControllerPolicy, LineTracerEnv
 from robot import BRANCHES
 
@@ -25,18 +29,33 @@ _ENVS: dict[tuple, tuple[LineTracerEnv, ControllerPolicy]] = {}
 
 
 def _env_key(task: EpisodeTask) -> tuple:
-    return task.variant, task.start, task.explore, task.lost_line_timeout_s
+    return task.variant, task.track_file, task.family, task.start, task.explore, task.lost_line_timeout_s
 
 
 def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
     key = _env_key(task)
     if key not in _ENVS:
-        env = LineTracerEnv(
-            track=task.variant, start=task.start, lost_line_timeout_s=task.lost_line_timeout_s,
-            controller_config=controller_config(task.explore),
-        )
+        settings = dict(start=task.start, lost_line_timeout_s=task.lost_line_timeout_s,
+                        controller_config=controller_config(task.explore))
+        if task.track_file:
+            env = _json_track_env(task, settings)
+        elif task.family is not None:
+            env = LineTracerEnv(track=task.variant, family=task.family, **settings)
+        else:
+            env = LineTracerEnv(track=task.variant, **settings)
         _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed)
     return _ENVS[key]
+
+
+def _json_track_env(task: EpisodeTask, settings: dict) -> LineTracerEnv:
+    """The env of a .json variant, built from the JSON stored in the dataset config (never the user's
+    file, which may have changed or be on another machine). The env takes a track file, so the JSON is
+    written to a private one that the env reads as it is built and that is removed right after."""
+    data = {"name": task.variant, **json.loads(task.track_file)}  # the file stem unless the JSON names it
+    with tempfile.TemporaryDirectory(prefix="linetracer-track-") as tmp:
+        path = Path(tmp) / f"{task.variant}.json"
+        path.write_text(json.dumps(data))
+        return LineTracerEnv(track=path, **settings)
 
 
 def warm_up(tasks: list[EpisodeTask]) -> None:
@@ -45,7 +64,8 @@ def warm_up(tasks: list[EpisodeTask]) -> None:
     made. A worker runs this as it starts, so its first episode of each variant is as fast as the
     rest. Never raises: an env that fails to build here fails again, with its own message, in the
     episode that needs it."""
-    for task in {_env_key(t): t for t in tasks if t.variant != "random"}.values():  # random: a track per episode
+    # random, procedural: a track per episode, built at its reset
+    for task in {_env_key(t): t for t in tasks if t.track_seed == NO_TRACK_SEED}.values():
         try:
             env, _ = _env_for(task)
             env.reset(seed=0)
@@ -110,5 +130,5 @@ def record_episode(task: EpisodeTask) -> EpisodeRecord:
         variant=task.variant, track=env.track.name, seed=task.seed, track_seed=task.track_seed, data=data,
         line_names=env.track.line_names(), junction_names=junction_names, laps=int(info["laps"]),
         lap_completed=int(info["laps"]) >= 1, line_losses=lost_starts, episode_index=task.episode_index,
-        run=task.run,
+        run=task.run, track_facts=track_facts(env.track),
     )

@@ -43,11 +43,11 @@ the cores with the workers: fewer, larger commits leave them more."""
 
 
 def initial_vocab() -> dict[str, list[str]]:
-    from robot import BRANCHES, TRACK_NAMES
+    from robot import BRANCHES
 
     return {
-        keys.VOCAB_VARIANT: list(TRACK_NAMES),
-        keys.VOCAB_TRACK: list(TRACK_NAMES),
+        keys.VOCAB_VARIANT: list(keys.INITIAL_TRACK_VOCAB),
+        keys.VOCAB_TRACK: list(keys.INITIAL_TRACK_VOCAB),
         keys.VOCAB_LINE: ["main"],
         keys.VOCAB_JUNCTION: [],
         keys.VOCAB_BRANCH: list(BRANCHES),
@@ -61,7 +61,10 @@ def open_or_create(cfg: CollectConfig) -> StoreWriter:
         remove_dataset(path)
     if is_vacant(path):
         attrs = {
-            "keys": {keys.DATA_GROUP: list(keys.DATA_SPECS), keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS]},
+            "keys": {
+                keys.DATA_GROUP: list(keys.DATA_SPECS),
+                keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS, *keys.TRACK_FACT_SPECS],
+            },
             "vocab": initial_vocab(),
             "runs": [new_run(cfg)],
         }

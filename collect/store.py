@@ -146,7 +146,20 @@ def _build_layout(group: zarr.Group, attrs: dict) -> None:
         data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
     for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
         meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
+    _create_track_fact_arrays(meta, keys.TRACK_FACT_SPECS, 0)
     group.attrs.update(attrs)
+
+
+def _create_track_fact_arrays(meta: zarr.Group, names, length: int) -> dict[str, zarr.Array]:
+    """The per-episode track fact arrays `names`, `length` long and reading TRACK_FACT_UNKNOWN until
+    written (a store written before they existed gets them with its episodes unknown)."""
+    return {
+        f"{keys.META_GROUP}/{key}": meta.create_array(
+            key, shape=(length,), dtype=keys.TRACK_FACT_SPECS[key], chunks=(keys.CHUNK_EPISODES,),
+            fill_value=keys.TRACK_FACT_UNKNOWN[key],
+        )
+        for key in names
+    }
 
 
 def _layout_objects(attrs: dict) -> dict[str, bytes]:
@@ -275,6 +288,7 @@ class StoreWriter:
         records = [records] if isinstance(records, EpisodeRecord) else list(records)
         if not records:
             return
+        self._add_track_fact_arrays()
         vocab = self._attrs["vocab"]
         n0, e0 = self.num_frames, self.num_episodes
         parts: dict[str, list[np.ndarray]] = {}
@@ -294,6 +308,20 @@ class StoreWriter:
         self._group.attrs.update({"vocab": vocab, "commit": commit})  # the commit point
         self._attrs["commit"] = commit
         self.num_episodes, self.num_frames = commit["num_episodes"], commit["num_frames"]
+
+    def _add_track_fact_arrays(self) -> None:
+        """Give a store written before the track facts existed their arrays (its episodes unknown), at
+        its first append: merely opening or resuming a complete store changes nothing."""
+        missing = [key for key in keys.TRACK_FACT_SPECS if f"{keys.META_GROUP}/{key}" not in self._arrays]
+        if not missing:
+            return
+        self._arrays.update(_create_track_fact_arrays(self._group[keys.META_GROUP], missing, self.num_episodes))
+        listed = self._attrs.get("keys", {})
+        if isinstance(listed, dict) and keys.META_GROUP in listed:
+            meta = [*listed[keys.META_GROUP], *(k for k in missing if k not in listed[keys.META_GROUP])]
+            self.update_attrs({"keys": {**listed, keys.META_GROUP: meta}})
+        log.info("%s: added the per-episode track facts (%s), unknown for its %d episodes",
+                 self.path, ", ".join(missing), self.num_episodes)
 
     @staticmethod
     def _episode_arrays(record: EpisodeRecord, episode: int, vocab: dict) -> dict[str, np.ndarray]:
@@ -321,6 +349,9 @@ class StoreWriter:
         }
         for key, value in meta.items():
             values[f"{keys.META_GROUP}/{key}"] = np.array([value], dtype=keys.META_SPECS[key])
+        for key, dtype in keys.TRACK_FACT_SPECS.items():
+            value = record.track_facts.get(key, keys.TRACK_FACT_UNKNOWN[key])
+            values[f"{keys.META_GROUP}/{key}"] = np.array([value], dtype=dtype)
         return values
 
     def _write_all(self, writes: dict[str, tuple[int, np.ndarray]]) -> None:

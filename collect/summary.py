@@ -1,4 +1,5 @@
-"""What a dataset holds, per variant: episodes, frames, laps completed, line losses (as a dict and text)."""
+"""What a dataset holds, per variant: episodes, frames, laps completed, line losses, and the ranges of
+what its tracks draw (line width, dashes, tightest turn, forks, crossings), as a dict and as text."""
 
 from __future__ import annotations
 
@@ -22,6 +23,7 @@ def summarize(ds: Dataset) -> dict:
             "episodes_with_lap": int(ds.meta[keys.LAP_COMPLETED][sel].sum()),
             "line_losses": int(ds.meta[keys.LINE_LOSSES][sel].sum()),
             "terminated_early": int((lengths[sel] < _planned_steps(ds, sel)).sum()),
+            **_track_fact_ranges(ds, sel),
         }
     return {
         "path": str(ds.path),
@@ -41,6 +43,23 @@ def summarize(ds: Dataset) -> dict:
         ],
         "fingerprint": ds.fingerprint(),
     }
+
+
+def _track_fact_ranges(ds: Dataset, sel: np.ndarray) -> dict:
+    """{"track_facts": {key: [lo, hi]}, "track_fact_episodes": n, "dashed_episodes": m} over the selected
+    episodes whose facts are known (n of them: a store written before the facts existed and appended to
+    since knows only its new episodes'); {} for a store without them. Dash lengths range over the dashed episodes only (None when no
+    episode is dashed), a radius over turns (None for straight lines only)."""
+    if not all(key in ds.meta for key in keys.TRACK_FACT_SPECS):
+        return {}
+    known = sel & (ds.meta[keys.FORKS] >= 0)
+    dashed = known & (ds.meta[keys.DASH_ON] > 0)
+    ranges = {}
+    for key in keys.TRACK_FACT_SPECS:
+        values = ds.meta[key][dashed if key in (keys.DASH_ON, keys.DASH_OFF) else known]
+        values = values[np.isfinite(values)]
+        ranges[key] = [values.min().item(), values.max().item()] if len(values) else None
+    return {"track_facts": ranges, "track_fact_episodes": int(known.sum()), "dashed_episodes": int(dashed.sum())}
 
 
 def _planned_steps(ds: Dataset, sel: np.ndarray) -> np.ndarray:
@@ -66,4 +85,29 @@ def format_summary(summary: dict) -> str:
     state = ("complete" if summary["complete"]
              else f"incomplete: {summary['episodes']} of {summary['planned_episodes']} planned episodes")
     head = f"{summary['path']}: {summary['episodes']} episodes, {summary['frames']} frames ({state})"
-    return "\n".join([head, *lines, f"fingerprint {summary['fingerprint'][:16]}"])
+    return "\n".join([head, *lines, *_format_track_facts(summary), f"fingerprint {summary['fingerprint'][:16]}"])
+
+
+def _format_track_facts(summary: dict) -> list[str]:
+    """The ranges of what the tracks draw, per variant, as a second table (none for older stores)."""
+    facts = {name: v for name, v in summary["variants"].items() if "track_facts" in v}
+    if not facts:
+        return []
+
+    def span(r: list | None, scale: float = 1.0, digits: int = 2) -> str:
+        if r is None:
+            return "-"
+        lo, hi = (f"{v * scale:.{digits}f}" for v in r)
+        return lo if lo == hi else f"{lo}-{hi}"
+
+    rows = [("variant", "width cm", "dashed", "dash on/off cm", "min radius m", "forks", "crossings")]
+    for name, v in facts.items():
+        f = v["track_facts"]
+        dash = "-" if not v["dashed_episodes"] else f"{span(f[keys.DASH_ON], 100, 1)}/{span(f[keys.DASH_OFF], 100, 1)}"
+        rows.append((name, span(f[keys.LINE_WIDTH], 100, 1), f"{v['dashed_episodes']}/{v['track_fact_episodes']}", dash,
+                     span(f[keys.MIN_RADIUS]), span(f[keys.FORKS], digits=0), span(f[keys.CROSSINGS], digits=0)))
+    widths = [max(len(str(r[c])) for r in rows) for c in range(len(rows[0]))]
+    lines = ["  ".join(str(cell).ljust(w) if c == 0 else str(cell).rjust(w) for c, (cell, w) in enumerate(zip(r, widths)))
+             for r in rows]
+    return ["", "tracks (ranges over each variant's episodes; dashed: of the episodes with known tracks)", lines[0], "  ".join("-" * w for w in widths),
+            *lines[1:], ""]

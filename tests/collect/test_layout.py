@@ -6,7 +6,7 @@ import numpy as np
 import zarr
 
 from collect import keys, open_dataset
-from robot import BRANCHES, TRACK_NAMES
+from robot import BRANCHES
 
 
 def test_keys_shapes_and_dtypes_of_a_recorded_dataset(tiny_dataset):
@@ -65,7 +65,7 @@ def test_labels_and_episode_meta(tiny_dataset):
     ds = open_dataset(tiny_dataset)
     vocab = ds.vocab
     assert vocab[keys.VOCAB_BRANCH] == list(BRANCHES)
-    assert vocab[keys.VOCAB_VARIANT][: len(TRACK_NAMES)] == list(TRACK_NAMES)
+    assert vocab[keys.VOCAB_VARIANT][: len(keys.INITIAL_TRACK_VOCAB)] == list(keys.INITIAL_TRACK_VOCAB)
     lines = {vocab[keys.VOCAB_LINE][i] for i in np.unique(ds.data[keys.LABEL_LINE])}
     assert "main" in lines
     junction = ds.data[keys.LABEL_JUNCTION]
