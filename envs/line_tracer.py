@@ -113,7 +113,7 @@ class LineTracerEnv(gym.Env):
     | `line_sensors`   | (3,)    | uint8   | {0, 1}      | left, centre, right sensor over the line           |
     | `wheel_velocity` | (2,)    | float32 | [-15, 15]   | measured left, right wheel velocity, rad/s         |
 
-    The camera footprint is 12 cm wide and 8 cm long, 6-14 cm ahead of the axle (1 cm per pixel).
+    The camera footprint is 12 cm wide and 8 cm long, 12-20 cm ahead of the axle (1 cm per pixel).
     The wheel velocity is measured from the joints and clipped to the wheel limit: hard reversals
     overshoot it for a few steps by up to ~20%.
 
@@ -131,8 +131,10 @@ class LineTracerEnv(gym.Env):
     `start="default"`: the track's start pose (deterministic). `start="random"`: a point drawn
     uniformly along the main line (the last 0.3 m excluded on an open line), heading along it, offset
     by U(-1, 1) cm sideways and U(-0.1, 0.1) rad in yaw. Or an explicit `(x_m, y_m, yaw_rad)` inside the
-    arena. The wheels start at rest; the world is rebuilt on every reset, so episodes never depend on
-    earlier ones.
+    arena. The wheels start at rest. A reset at a new start pose (or on a new track) builds the world and
+    saves PyBullet's state once the car has settled; a reset at the same pose restores that state
+    (`Simulator.reset`), so episodes never depend on earlier ones: they are bit-identical to episodes in
+    a fresh simulator.
 
     ## Episode End
 

@@ -32,7 +32,8 @@ class Budget:
 
 
 BUDGETS = {
-    # Every figure and table of the full report, in a few seconds: numbers too small to mean anything.
+    # Every figure and table of the full report in about a minute on 2 cores (README): numbers too small
+    # to mean anything.
     "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150),
     # The committed report: the default training budget of linetracer-train.
     "full": Budget(episodes=10, steps=1000, train_steps=3000, batch=16, window=12, analysis_steps=1000),
@@ -46,7 +47,8 @@ class ReportConfig:
     out: Path = Path("runs/report")
     """Everything lands here: data.zarr, runs/, figures/*.png and report.md."""
     mode: str = "full"
-    """full: the committed report (about an hour on 2 cores); quick: the same pipeline on a tiny budget."""
+    """full: the committed report (23 min on 2 cores, 17 of them training: docs/report/report.md); quick:
+    the same pipeline on a tiny budget (about a minute)."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds of every trained model (the spread of claim 1 and 6)."""
     data_seed: int = 0

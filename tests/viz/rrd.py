@@ -112,8 +112,9 @@ def assert_views_have_data(blueprint: Blueprint, rec: Recording) -> None:
 
 
 def footprint_car(rows: int = 8, cols: int = 12) -> np.ndarray:
-    """The default camera's floor patch: 1 cm pixels, 6-14 cm ahead of the axle, row 0 the far edge."""
-    x = 0.135 - 0.01 * np.arange(rows)  # (H,) forward
+    """The default camera's floor patch (`robot.CameraSpec.footprint_car`): 1 cm pixels, 12-20 cm ahead of
+    the axle, row 0 the far edge."""
+    x = 0.195 - 0.01 * np.arange(rows)  # (H,) forward
     y = 0.005 * (cols - 1) - 0.01 * np.arange(cols)  # (W,) left is positive
     xx, yy = np.meshgrid(x, y, indexing="ij")
     return np.stack([xx, yy], axis=-1)  # (H, W, 2)

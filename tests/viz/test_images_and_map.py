@@ -50,13 +50,21 @@ def test_car_to_world_rotates_then_translates():
     assert map_view.car_to_world(pose, footprint_car()).shape == (2, 8, 12, 2)
 
 
+def test_the_footprint_fixture_is_the_default_cameras():
+    from robot import CameraSpec, CarSpec  # viz itself never imports robot; its tests may check against it
+
+    camera, car = CameraSpec(), CarSpec()
+    np.testing.assert_allclose(footprint_car(), camera.footprint_car(camera.mount_m[2] + car.wheel_radius_m),
+                               atol=1e-9)
+
+
 def test_footprint_outline_encloses_the_pixels_with_half_a_pixel_to_spare():
     foot = footprint_car()
     outline = map_view.footprint_outline_car(foot)
     assert outline.shape == (5, 2)
     np.testing.assert_allclose(outline[0], outline[-1])
-    np.testing.assert_allclose(outline[:, 0].min(), 0.06, atol=1e-12)  # 6-14 cm ahead
-    np.testing.assert_allclose(outline[:, 0].max(), 0.14, atol=1e-12)
+    np.testing.assert_allclose(outline[:, 0].min(), 0.12, atol=1e-12)  # 12-20 cm ahead
+    np.testing.assert_allclose(outline[:, 0].max(), 0.20, atol=1e-12)
     np.testing.assert_allclose(np.ptp(outline[:, 1]), 0.12, atol=1e-12)  # 12 cm wide
 
 

@@ -9,7 +9,7 @@ from viz import map_view, paths, sink
 from viz.live_view import LiveLogConfig, LiveLogger, live_blueprint
 
 L, N, STEPS = 2, 3, 250
-UNIT_SHAPES = [(8, 8, 12), (16, 4, 6)]
+UNIT_SHAPES = [(4, 8, 12), (8, 4, 6)]  # (C_l, h_l, w_l): the first two layers of the default MT-AFA-PredNet
 
 
 def _pose(k: int) -> np.ndarray:

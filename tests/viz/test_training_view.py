@@ -6,8 +6,10 @@ from viz import paths, sink
 from viz.training_view import TrainingLogger, training_blueprint
 
 L, N, T = 3, 3, 6
-UNIT_SHAPES = [(8, 8, 12), (16, 4, 6), (16, 2, 3)]  # (C_l, h_l, w_l) of the default MT-AFA-PredNet
-IMAGE_SHAPES = [(1, 8, 12), (8, 4, 6), (16, 2, 3)]
+# (C_l, h_l, w_l) of the default MT-AFA-PredNet (model.ModelConfig: unit_channels (4, 8, 8), 8 x 12 frames
+# pooled by 2 per layer) and its generated images (target_channels (1, 4, 8)).
+UNIT_SHAPES = [(4, 8, 12), (8, 4, 6), (8, 2, 3)]
+IMAGE_SHAPES = [(1, 8, 12), (4, 4, 6), (8, 2, 3)]
 
 
 def _sequence(seed: int, t: int = T) -> dict:
