@@ -38,8 +38,8 @@ Recorder = Callable[[EpisodeTask], EpisodeRecord]
 COMMIT_FRAMES = 16384
 """Episodes are committed together once they hold this many frames (~3 MB in memory) or
 `CollectConfig.commit_interval_s` has passed since the last commit. A commit's CPU cost is mostly zarr's
-work per array and chunk (~40 ms for the 23 arrays, plus ~6 ms per 1000 frames), and the writer shares
-the cores with the workers: fewer, larger commits leave them more."""
+work per array and chunk (~40 ms for the 23 arrays measured before the six track facts, plus ~6 ms per
+1000 frames), and the writer shares the cores with the workers: fewer, larger commits leave them more."""
 
 
 def initial_vocab() -> dict[str, list[str]]:

@@ -30,5 +30,5 @@ def fake_record(task: EpisodeTask) -> EpisodeRecord:
     return EpisodeRecord(
         variant=task.variant, track=task.variant, seed=task.seed, track_seed=task.track_seed, data=data,
         line_names=lines, junction_names=junctions, laps=int(n > 50), lap_completed=n > 50,
-        line_losses=int(data[keys.LABEL_LINE_LOST].sum()), episode_index=task.episode_index,
+        line_losses=int(data[keys.LABEL_LINE_LOST].sum()), episode_index=task.episode_index, run=task.run,
     )
