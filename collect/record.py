@@ -51,7 +51,8 @@ def _json_track_env(task: EpisodeTask, settings: dict) -> LineTracerEnv:
     """The env of a .json variant, built from the JSON stored in the dataset config (never the user's
     file, which may have changed or be on another machine). The env takes a track file, so the JSON is
     written to a private one that the env reads as it is built and that is removed right after."""
-    data = {"name": task.variant, **json.loads(task.track_file)}  # the file stem unless the JSON names it
+    # Named by the variant whatever the JSON says, so meta/track never confuses it with a built-in track.
+    data = {**json.loads(task.track_file), "name": task.variant}
     with tempfile.TemporaryDirectory(prefix="linetracer-track-") as tmp:
         path = Path(tmp) / f"{task.variant}.json"
         path.write_text(json.dumps(data))

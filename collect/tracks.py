@@ -54,11 +54,6 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def build_track(data: dict, variant: str) -> Track:
-    """The track of a `.json` variant from its stored JSON; named `variant` unless the JSON names it."""
-    return Track.from_dict(data, source=variant)
-
-
 def track_facts(track: Track) -> dict[str, float | int]:
     """What `track` draws, by `keys.TRACK_FACT_SPECS` key: the main line's width, dashes (0, 0 when
     solid) and tightest turn (as `robot.family` draws it: a passing loop's own ramps, 0.41 m or wider,

@@ -28,9 +28,9 @@ def _tree_state(path: Path) -> list:
 
 
 def _narrow_stadium(path: Path, width_m: float = 0.015) -> dict:
-    """A track file: the base stadium painted `width_m` wide (unnamed: the variant is the file stem)."""
+    """A track file: the base stadium painted `width_m` wide, still named "base" inside (the variant, and
+    its track, take the file stem nonetheless)."""
     data = make_track("base").to_dict()
-    del data["name"]
     for line in data["lines"]:
         line["width_m"] = width_m
     path.parent.mkdir(parents=True, exist_ok=True)
