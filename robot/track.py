@@ -21,6 +21,11 @@ DEFAULT_WIDTH_M = 0.025
 DEFAULT_RASTER_RES_M = 0.002
 # Margin of floor around the lines, so the camera never looks past the painted area near the track.
 ARENA_MARGIN_M = 0.6
+# The largest floor a track may span (lines plus margin), checked before the raster is allocated: 200 m
+# a side is far past any room, and 2e8 cells (200 MB of booleans, 28 x 28 m at 2 mm) keeps a raster
+# and its floor texture within a laptop's memory.
+MAX_FLOOR_SIDE_M = 200.0
+MAX_RASTER_CELLS = 200_000_000
 
 
 class TrackError(ValueError):
@@ -114,6 +119,9 @@ class Track:
     junctions: tuple[Junction, ...] = ()
     # The line whose arc length measures a lap (progress is accumulated along the nearest line).
     main_line: str = ""
+    # What a generator drew to make this track (e.g. `robot.family.procedural_track`: seed, width,
+    # dashes, radius, wiggles, forks, crossings); JSON-able, empty for hand-made tracks.
+    drawn: dict = field(default_factory=dict)
     _segments: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -228,6 +236,7 @@ class Track:
                 {"name": j.name, "center_m": list(j.center_m), "radius_m": j.radius_m, "kind": j.kind}
                 for j in self.junctions
             ],
+            **({"drawn": dict(self.drawn)} if self.drawn else {}),
         }
 
     @staticmethod
@@ -265,10 +274,13 @@ class Track:
                 Junction(j["name"], tuple(j["center_m"]), float(j.get("radius_m", 0.2)), j.get("kind", "fork"))
                 for j in data.get("junctions", [])
             )
+            drawn = data.get("drawn", {})
+            if not isinstance(drawn, dict):
+                raise TrackError(f"{source}: 'drawn' must be a JSON object, got {type(drawn).__name__}")
             return Track(
                 name=str(data.get("name", source)), lines=tuple(lines),
                 start_pose=tuple(float(v) for v in start), regions=regions, junctions=junctions,
-                main_line=str(data.get("main_line", "")),
+                main_line=str(data.get("main_line", "")), drawn=dict(drawn),
             )
         except TrackError as err:
             raise TrackError(f"{source}: {err}" if not str(err).startswith(source) else str(err)) from None
@@ -322,12 +334,28 @@ def _dash_mask(line: Line, s_m: np.ndarray) -> np.ndarray:
     return np.mod(s_m, on + off) < on
 
 
+def check_floor_size(track: Track, res_m: float = DEFAULT_RASTER_RES_M,
+                     margin_m: float = ARENA_MARGIN_M) -> tuple[int, int]:
+    """(NX, NY) cells of `track`'s raster; a `TrackError` naming the size when the floor is too large
+    to allocate (more than `MAX_FLOOR_SIDE_M` a side or `MAX_RASTER_CELLS` cells)."""
+    x_min, y_min, x_max, y_max = track.bounds_m(margin_m)
+    width_m, height_m = x_max - x_min, y_max - y_min
+    if not (width_m <= MAX_FLOOR_SIDE_M and height_m <= MAX_FLOOR_SIDE_M):
+        raise TrackError(f"track {track.name!r}: floor of {width_m:.4g} x {height_m:.4g} m exceeds the limit of "
+                         f"{MAX_FLOOR_SIDE_M:g} m a side")
+    nx = int(math.ceil(width_m / res_m))
+    ny = int(math.ceil(height_m / res_m))
+    if nx * ny > MAX_RASTER_CELLS:
+        raise TrackError(f"track {track.name!r}: floor of {width_m:.4g} x {height_m:.4g} m is {nx * ny:,} cells at "
+                         f"{res_m * 1000:g} mm, more than the limit of {MAX_RASTER_CELLS:,}")
+    return nx, ny
+
+
 def rasterize(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float = ARENA_MARGIN_M) -> TrackRaster:
     """Paint every line of `track` into a boolean grid: a cell is line when its centre lies within
     width/2 of the polyline (and, for dashed lines, in an "on" part)."""
-    x_min, y_min, x_max, y_max = track.bounds_m(margin_m)
-    nx = int(math.ceil((x_max - x_min) / res_m))
-    ny = int(math.ceil((y_max - y_min) / res_m))
+    nx, ny = check_floor_size(track, res_m, margin_m)
+    x_min, y_min, _, _ = track.bounds_m(margin_m)
     cells = np.zeros((ny, nx), dtype=bool)
     for line in track.lines:
         half = line.width_m / 2

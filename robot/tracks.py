@@ -4,18 +4,26 @@ The base closed track is a stadium about 3.8 m across that passes (0, 0.5), driv
 `variant1..3` are identical to it except inside the region x in [-2, -0.5] m, y in [1, 1.5] m (paper,
 section 4.2 / Figure 8), where the top straight bends differently. `junction` adds two passing loops
 whose forks show the camera the same image while the car may take either branch (paper, section 4.1).
-`random` draws a smooth closed loop from a seed, sometimes dashed.
+`random` draws a smooth closed loop from a seed, sometimes dashed. `procedural` draws a track of the
+line family in `robot.family` (width, dashes, tight turns, wiggles, forks, crossings) from a seed.
+
+`resolve_track` is the one reading of a user's track argument: a built-in name or a .json file.
 """
 
 from __future__ import annotations
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 
-from robot.track import DEFAULT_WIDTH_M, Junction, Line, Region, Track, TrackError
+from robot.family import FamilyConfig, procedural_track
+from robot.track import DEFAULT_WIDTH_M, Junction, Line, Region, Track, TrackError, load_track_json
 
-TRACK_NAMES = ("base", "variant1", "variant2", "variant3", "junction", "random")
+TRACK_NAMES = ("base", "variant1", "variant2", "variant3", "junction", "random", "procedural")
+# The built-in tracks drawn from a seed (the others ignore it).
+SEEDED_TRACK_NAMES = ("random", "procedural")
 VARIANT_REGION = Region("variant_region", (-2.0, -0.5), (1.0, 1.5))
 
 # Stadium geometry (metres): bottom straight at y=_Y_BOTTOM, top straight at y=_Y_TOP.
@@ -156,12 +164,39 @@ def random_track(seed: int, min_radius_m: float = 0.3, dash_probability: float =
     )
 
 
-def make_track(name: str, seed: int = 0) -> Track:
-    """A built-in track by name (`TRACK_NAMES`); `seed` only matters for `random`."""
+def make_track(name: str, seed: int = 0, family: FamilyConfig | None = None) -> Track:
+    """A built-in track by name (`TRACK_NAMES`); `seed` only matters for `random` and `procedural`,
+    `family` (default `FamilyConfig()`) only for `procedural`."""
     if name in ("base", "variant1", "variant2", "variant3"):
         return stadium_track(name)
     if name == "junction":
         return junction_track()
     if name == "random":
         return random_track(seed)
+    if name == "procedural":
+        return procedural_track(seed, family or FamilyConfig())
     raise ValueError(f"unknown track {name!r}; valid tracks: {', '.join(TRACK_NAMES)} (or a .json file)")
+
+
+def is_track_file(spec: str | os.PathLike) -> bool:
+    """Whether a track argument names a .json file (rather than a built-in track)."""
+    return isinstance(spec, (str, os.PathLike)) and os.fspath(spec).lower().endswith(".json")
+
+
+def check_track_spec(spec: str | os.PathLike) -> str | Path:
+    """A built-in track name, or the Path of a .json track file; `ValueError` listing the valid ones
+    otherwise. Checks the spelling only: the file is read by `resolve_track`."""
+    if isinstance(spec, str) and spec in TRACK_NAMES:
+        return spec
+    if is_track_file(spec):
+        return Path(spec)
+    raise ValueError(f"unknown track {spec!r}; valid tracks: {', '.join(TRACK_NAMES)}, or a path to a .json file")
+
+
+def resolve_track(spec: str | os.PathLike, seed: int = 0, family: FamilyConfig | None = None) -> Track:
+    """The track a user means by `spec`: a built-in name (`make_track(spec, seed, family)`) or the path of
+    a .json track file (`load_track_json`). A bad name is a `ValueError`, a bad file a `TrackError`."""
+    spec = check_track_spec(spec)
+    if isinstance(spec, Path):
+        return load_track_json(spec)
+    return make_track(spec, seed, family)
