@@ -1,5 +1,13 @@
 """A line-following controller that steers from the 8x12 camera (pure pursuit on the line pixels), with
-the line sensors as a fallback, a seeded branch policy at forks, and exploration noise.
+the line sensors as a fallback, a seeded branch policy at forks, straight on through crossings, and
+exploration noise.
+
+Forks, merges and crossings all show the camera rows with two runs of line pixels. A fork's branch
+grows out of the followed line on one side: the runs part toward the far edge from a stem in the row
+below. A crossing's other line shows on both sides of the followed one (near rows on one side, far
+rows on the other), or spans most of a row (near 90 degrees), or while it is still ahead comes in from
+the side of the frame, converging with the followed line toward the far edge, as a merging line does.
+Only a fork draws a branch; at crossings and merges the car keeps to the run that continues its line.
 
 Why exploration: when the wheel command is a pure function of the frame, the action tells a predictor
 nothing the frames did not already tell. An Ornstein-Uhlenbeck perturbation of the forward speed and
@@ -41,6 +49,12 @@ def _row_table(cols: int) -> list[tuple]:
     return [tuple(row) for row in table.tolist()]
 
 
+@functools.lru_cache(maxsize=4)
+def _extent_table(cols: int) -> list[tuple[int, int]]:
+    """For every row bit pattern: (leftmost, rightmost) pixel on, (0, -1) for an empty row."""
+    return [((code & -code).bit_length() - 1, code.bit_length() - 1) if code else (0, -1) for code in range(1 << cols)]
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Gains, speeds, exploration noise and the branch policy of `LineFollower`."""
@@ -66,6 +80,10 @@ class ControllerConfig:
     lost_turn_rate_rad_s: float = 2.5
     # Steps without a fork in view after which the branch choice is forgotten.
     branch_memory_steps: int = 15
+    # Steps after a crossing (or merge) was last in view during which the car keeps straight on and
+    # draws no branch. Past a crossing its other line stays in view diverging like a fork's branch (for
+    # ~30 steps at 40 degrees), so while a crossing is remembered any second run in view renews it.
+    crossing_memory_steps: int = 15
     control_dt_s: float = 0.02
 
     def __post_init__(self) -> None:
@@ -75,6 +93,8 @@ class ControllerConfig:
         for name in ("speed_noise", "gain_noise"):
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(f"ControllerConfig.{name} must be in [0, 1), got {getattr(self, name)}")
+        if self.crossing_memory_steps < 0:
+            raise ValueError(f"ControllerConfig.crossing_memory_steps must be >= 0, got {self.crossing_memory_steps}")
         for name in ("ou_speed_std_m_s", "ou_turn_std_rad_s", "damping_s", "lost_speed_m_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"ControllerConfig.{name} must be >= 0, got {getattr(self, name)}")
@@ -93,7 +113,10 @@ class ControllerState:
 
     branch: str = "straight"
     branch_age: int = 0  # steps since a fork was last in view; the choice expires after branch_memory_steps
-    at_fork: bool = False
+    at_fork: bool = False  # a fork in view (not a crossing or a merge)
+    at_crossing: bool = False  # a crossing or a merge in view, or passed within crossing_memory_steps
+    crossing_age: int = 1 << 30  # steps since a crossing or merge was last in view
+    line_width_px: float = 3.0  # running mean of the followed line's width in rows it crosses alone
     last_offset_m: float = 0.0
     line_lost_steps: int = 0
     ou_speed_m_s: float = 0.0
@@ -115,6 +138,9 @@ class LineFollower:
         self._pow = 1 << np.arange(cam.cols)  # (W,) bit weights of a row code
         self._table = _row_table(cam.cols)  # 2^W rows of 5
         self._single_run = frozenset(code for code, row in enumerate(self._table) if row[2] <= 1)  # no fork
+        self._extent = _extent_table(cam.cols)  # 2^W (leftmost, rightmost)
+        # A run this wide is a line across the frame (a 2.5 cm line crossing at more than ~70 degrees).
+        self._wide_px = max(int(math.ceil(0.8 * cam.cols)), 2)
         foot = cam.footprint_car(cam.mount_m[2] + self.car.wheel_radius_m)  # (H, W, 2)
         # Along an image row the floor point moves linearly with the column: y = a_r + b_r * c.
         self._row_x = foot[:, :, 0].mean(axis=1).tolist()  # (H,) forward distance of each row
@@ -161,21 +187,36 @@ class LineFollower:
         if not any(codes):
             return self._lost(line_sensors, dv)
         st.line_lost_steps = 0
-        st.at_fork = not self._single_run.issuperset(codes)
+        multi = not self._single_run.issuperset(codes)
+        wide = max(row[0] for row in rows) >= self._wide_px
+        remembered = st.crossing_age <= cfg.crossing_memory_steps
+        if wide or (multi and (remembered or self._crossing_in_view(codes, rows))):
+            st.crossing_age = 0
+        else:
+            st.crossing_age += 1
+        st.at_crossing = st.crossing_age <= cfg.crossing_memory_steps
+        st.at_fork = multi and not st.at_crossing
+        if not multi and not st.at_crossing:
+            widths = [on for on, _, runs, _, _ in rows if runs == 1]
+            if widths:
+                st.line_width_px += 0.1 * (sum(widths) / len(widths) - st.line_width_px)
         if st.at_fork:
             if st.branch_age >= cfg.branch_memory_steps:
                 st.branch = self._choose_branch()
             st.branch_age = 0
         else:
             st.branch_age += 1
-        branch = st.branch
+        branch = "straight" if st.at_crossing else st.branch
         targets = st.target_cols
         sum_x = sum_y = 0.0
         n = 0
+        # Through a crossing, rows where the two lines overlap (a run wider than the line) would pull
+        # the aim toward the other line.
+        overlap_px = st.line_width_px + 1.5 if st.at_crossing else math.inf
         for r, (on, colsum, runs, left, right) in enumerate(rows):
             # At a fork only the rows where the branches have separated steer: averaging in the rows
             # where they still overlap would aim between the branches and miss the chosen one.
-            if not on or (st.at_fork and runs < 2):
+            if not on or (st.at_fork and runs < 2) or (runs == 1 and on > overlap_px):
                 continue
             if runs > 1:
                 if branch == "left":
@@ -190,6 +231,8 @@ class LineFollower:
             sum_x += self._row_x[r]
             sum_y += self._row_a[r] + self._row_b[r] * centre
             n += 1
+        if n == 0:  # every row shows the crossing's overlap: hold the last aim, straight on
+            return self._hold(dv, dw)
         x_t, y_t = sum_x / n, sum_y / n
         d_offset = (y_t - st.last_offset_m) / cfg.control_dt_s
         st.last_offset_m = y_t
@@ -197,6 +240,43 @@ class LineFollower:
         curvature = st.gain * 2 * y_t / (x_t * x_t + y_t * y_t)
         yaw_rate = speed * curvature + cfg.damping_s * speed * 2 * d_offset / (x_t * x_t) + dw
         return self.car.wheel_velocity(speed, yaw_rate)
+
+    def _crossing_in_view(self, codes: list[int], rows: list[tuple]) -> bool:
+        """Whether the runs in view are a crossing's or a merge's (not a fork's): see the module docstring.
+
+        The followed line is traced from the near edge up, row by row, as the run nearest the one
+        below it; the other run's side and distance from it are compared across rows."""
+        ref = self.state.target_cols[-1]
+        sides, seps = set(), []  # seps: (row, other run's column, distance), nearest row first
+        for r in range(len(rows) - 1, -1, -1):
+            on, colsum, runs, left, right = rows[r]
+            if runs >= 3:
+                return True
+            if runs == 2:
+                followed, other = (left, right) if abs(left - ref) <= abs(right - ref) else (right, left)
+                sides.add(other > followed)
+                seps.append((r, other, abs(other - followed)))
+                ref = followed
+            elif runs == 1:
+                ref = colsum / on
+        if len(sides) > 1:
+            return True
+        if seps[0][2] > seps[-1][2] + 1.0:  # the runs converge toward the far edge
+            return True
+        r, other, _ = seps[0]
+        if r + 1 < len(codes) and codes[r + 1] and rows[r + 1][2] == 1:
+            lo, hi = self._extent[codes[r + 1]]
+            return not lo - 1.5 <= other <= hi + 1.5  # no stem below that the other run grows out of
+        return False
+
+    def _hold(self, dv: float, dw: float) -> np.ndarray:
+        """Keep the last aim (used while the crossing's overlap fills the frame)."""
+        st = self.state
+        speed = st.speed_m_s + dv
+        x_t = sum(self._row_x) / len(self._row_x)
+        y_t = st.last_offset_m
+        curvature = st.gain * 2 * y_t / (x_t * x_t + y_t * y_t)
+        return self.car.wheel_velocity(speed, speed * curvature + dw)
 
     def _lost(self, line_sensors: np.ndarray, dv: float) -> np.ndarray:
         cfg, st = self.config, self.state
