@@ -14,6 +14,7 @@ BENCHMARKS = {
     "collect": "bench.collect",
     "train": "bench.train",
     "live": "bench.live",
+    "generalise": "bench.generalise",
 }
 
 

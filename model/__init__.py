@@ -10,9 +10,9 @@ import dataclasses
 
 from torch import nn
 
-from model.baselines import CopyLast, CopyLastState, LSTMPredictor, LSTMState
+from model.baselines import ConvLSTMPredictor, ConvLSTMState, CopyLast, CopyLastState, LSTMPredictor, LSTMState
 from model.config import HEADS, PRESETS, ModelConfig
-from model.interface import SequenceOutput, StepInternals
+from model.interface import SequenceOutput, StepInternals, carry_state
 from model.mtafa import MTAFAPredNet, PredNetState
 
 # name -> (class, the config fields that define the variant, overriding the given config)
@@ -22,6 +22,10 @@ _VARIANTS: dict[str, tuple[type[nn.Module], dict]] = {
     "lstm": (LSTMPredictor, {"use_action": False}),
     "lstm_action": (LSTMPredictor, {"use_action": True}),
     "prednet": (MTAFAPredNet, {"num_units": 1, "use_action": False}),
+    # The capacity-matched control: MT-AFA-PredNet's N = 3 units, mixed equally whatever the action (only
+    # the attention's 27 parameters are missing), so a comparison isolates the attention.
+    "mtafa_noaction": (MTAFAPredNet, {"use_action": False}),
+    "convlstm_action": (ConvLSTMPredictor, {"use_action": True}),
 }
 MODEL_NAMES = tuple(_VARIANTS)
 
@@ -35,6 +39,6 @@ def build_model(name: str, config: ModelConfig) -> nn.Module:
 
 
 __all__ = [
-    "HEADS", "MODEL_NAMES", "PRESETS", "CopyLast", "CopyLastState", "LSTMPredictor", "LSTMState", "MTAFAPredNet",
-    "ModelConfig", "PredNetState", "SequenceOutput", "StepInternals", "build_model",
+    "HEADS", "MODEL_NAMES", "PRESETS", "ConvLSTMPredictor", "ConvLSTMState", "CopyLast", "CopyLastState", "LSTMPredictor", "LSTMState", "MTAFAPredNet",
+    "ModelConfig", "PredNetState", "SequenceOutput", "StepInternals", "build_model", "carry_state",
 ]

@@ -56,8 +56,26 @@ class ModelConfig:
     layer_loss_weights: tuple[float, ...] = (1.0, 0.1, 0.1)
     """lambda_l of the PredNet loss: the weight of layer l's mean error units (0.1 above the frame, as the
     PredNet "L_all" model)."""
+    detach_targets: bool = True
+    """Whether an upper layer's loss term sees its target X_l (Eq 6) as a constant. The paper gives no
+    loss; PredNet's (Lotter et al. 2017) lets the term's gradient reach the target convolution, and its
+    cheapest minimum is then a target that never changes: trained that way, the model's layer-3
+    representation moved at 0.01% of layer 1's and two layer-2 target channels were constant zero
+    (RECIPE.md). Detached (the default), the term only trains the layer's prediction to follow its target,
+    and the target convolution learns from what its errors do for the layers above and the pixel loss.
+    Predictions are the same either way; only training differs."""
+    target_bias: bool = False
+    """Whether the target convolutions of Eq 6 have a bias. Without one (the default), a target X_l is zero
+    where the errors below are zero: an upper layer sees the absence of surprise as silence, and a target
+    channel can only go constant if all of its weights turn negative. With a bias, a channel whose bias
+    drifts below what the sparse errors (a pixel changes on ~1.5% of the steps) can overcome is dead for
+    good: 12% of layer 3's channels at initialisation, 25-50% after training (RECIPE.md). Checkpoints
+    written before this field existed load with True, as they were trained."""
     lstm_hidden: int = 128
     """Hidden size of the LSTM baselines."""
+    convlstm_channels: int = 35
+    """Hidden channels of the single-layer action-conditioned ConvLSTM baseline: 35 gives 48,336
+    parameters, next to MT-AFA-PredNet's 48,028 with the default channels."""
 
     def __post_init__(self) -> None:
         _require(len(self.image_shape) == 2 and all(_is_int(s) and s > 0 for s in self.image_shape),
@@ -93,6 +111,10 @@ class ModelConfig:
         _require(self.pixel_loss in PIXEL_LOSSES, "pixel_loss", self.pixel_loss, f"must be one of {PIXEL_LOSSES}")
         _require(_is_int(self.lstm_hidden) and self.lstm_hidden >= 1, "lstm_hidden", self.lstm_hidden,
                  "must be >= 1")
+        _require(isinstance(self.detach_targets, bool), "detach_targets", self.detach_targets, "must be a bool")
+        _require(isinstance(self.target_bias, bool), "target_bias", self.target_bias, "must be a bool")
+        _require(_is_int(self.convlstm_channels) and self.convlstm_channels >= 1, "convlstm_channels",
+                 self.convlstm_channels, "must be >= 1")
 
     @property
     def num_layers(self) -> int:
@@ -114,7 +136,10 @@ class ModelConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise ValueError(f"ModelConfig.from_dict: unknown fields {unknown} (known: {sorted(known)})")
-        return cls(**{key: tuple(value) if isinstance(value, list) else value for key, value in data.items()})
+        values = {key: tuple(value) if isinstance(value, list) else value for key, value in data.items()}
+        # Written before the field existed: those models were built, and trained, with biased targets.
+        values.setdefault("target_bias", True)
+        return cls(**values)
 
 
 def _is_int(value: Any) -> bool:

@@ -7,6 +7,7 @@ and actions[:, :t]; `predictions[:, 0]` comes from the initial state and is not 
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 import torch.nn.functional as F
@@ -20,6 +21,10 @@ class SequenceOutput:
     """Scalar: the model's training loss (for the PredNet models, all layers weighted)."""
     layer_errors: torch.Tensor
     """(B, T, L) unweighted mean error units per layer and time (Eq 8); L = 1 for the flat baselines."""
+    state: Any = None
+    """The state after the sequence, whose prediction is of frames[:, -1] (the last frame is scored but
+    not yet used to update): passed to the next `forward` with that chunk starting at the same frame, it
+    continues the sequence exactly (truncated backpropagation through time, train/streams.py)."""
 
     @property
     def frame_error(self) -> torch.Tensor:
@@ -41,6 +46,8 @@ class StepInternals:
     """(B, N) attention weights over the units (Eq 5)."""
     errors: list[torch.Tensor] = field(default_factory=list)
     """(B, 2 * C_target_l, h, w) error units E_l (Eq 8)."""
+    targets: list[torch.Tensor] = field(default_factory=list)
+    """(B, C_target_l, h, w) the targets X_l (Eq 6) of the frame just scored; at the bottom the frame."""
     unit_images: list[torch.Tensor] = field(default_factory=list)
     """(B, N, C_target_l, h, w) the prediction each unit alone would generate (Eq 7 on R^d_l); at the bottom
     through the model's pixel head, so it is an image in [0, 1]."""
@@ -87,6 +94,19 @@ def sequence_loss(layer_errors: torch.Tensor, layer_weights: torch.Tensor,
     if pixel_squared is not None:
         terms = torch.cat([pixel_squared[:, 1:, None], terms[..., 1:]], -1)  # (B, T-1, L)
     return (terms * layer_weights).sum(-1).mean()
+
+
+def carry_state(state: Any, fresh: Any, restart: torch.Tensor) -> Any:
+    """A batch of states where rows with `restart` (B,) bool are replaced by `fresh` (an `init_state`),
+    the others kept, all detached from the graphs that made them (the cut of truncated BPTT; a fresh state's
+    prediction is never scored)."""
+    if isinstance(state, torch.Tensor):
+        keep = (~restart).view(-1, *([1] * (state.dim() - 1)))
+        if state.dim() >= 2 and state.shape[0] != restart.shape[0]:  # nn.LSTM's (1, B, hidden)
+            keep = (~restart).view(1, -1, *([1] * (state.dim() - 2)))
+        return torch.where(keep, state.detach(), fresh.detach())
+    carried = [carry_state(s, f, restart) for s, f in zip(state, fresh)]
+    return type(state)(*carried) if hasattr(state, "_fields") else type(state)(carried)  # NamedTuple or tuple
 
 
 def check_sequence(frames: torch.Tensor, actions: torch.Tensor, image_channels: int, image_shape: tuple[int, int],

@@ -65,7 +65,8 @@ class MTAFAPredNet(nn.Module):
         num_layers, num_units = config.num_layers, config.num_units
         # Eq 6: layer l's target from the errors of layer l - 1.
         self.target_convs = nn.ModuleList(
-            nn.Conv2d(2 * targets[l - 1], targets[l], k, padding=config.padding) for l in range(1, num_layers))
+            nn.Conv2d(2 * targets[l - 1], targets[l], k, padding=config.padding, bias=config.target_bias)
+            for l in range(1, num_layers))
         # Eq 7: the prediction of each layer from its mixed R_l (at the bottom, the pixel head).
         self.prediction_convs = nn.ModuleList(
             nn.Conv2d(units[l], targets[l], k, padding=config.padding) for l in range(num_layers))
@@ -89,7 +90,9 @@ class MTAFAPredNet(nn.Module):
 
     @property
     def name(self) -> str:
-        return "mtafa" if self.config.use_action else "prednet"
+        if self.config.use_action:
+            return "mtafa"
+        return "prednet" if self.config.num_units == 1 else "mtafa_noaction"
 
     def init_state(self, batch: int, device: torch.device | None = None,
                    dtype: torch.dtype | None = None) -> PredNetState:
@@ -106,18 +109,29 @@ class MTAFAPredNet(nn.Module):
         prediction = self._pixel_prediction(mixed[0], no_frame)  # (B, C, H, W)
         return PredNetState(tuple(units), tuple(torch.zeros_like(u) for u in units), tuple(mixed), prediction)
 
-    def forward(self, frames: torch.Tensor, actions: torch.Tensor) -> SequenceOutput:
-        """frames (B, T, C, H, W) in [0, 1], actions (B, T, A) in rad/s -> predictions (B, T, C, H, W)."""
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor, state: PredNetState | None = None) -> SequenceOutput:
+        """frames (B, T, C, H, W) in [0, 1], actions (B, T, A) in rad/s -> predictions (B, T, C, H, W).
+
+        `state` (default: the zero state) continues an earlier chunk: the `SequenceOutput.state` of a chunk
+        that ended at frames[:, 0] of this one (consecutive chunks share one frame, scored once)."""
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         batch, steps = frames.shape[:2]
-        state = self.init_state(batch, frames.device, frames.dtype)
+        if state is None:
+            state = self.init_state(batch, frames.device, frames.dtype)
         attention = self._attention(actions)  # (B, T, L, N)
         predictions, layer_errors, pixel_squared = [], [], []
         for t, (frame, attention_t) in enumerate(zip(frames.unbind(1), attention.unbind(1))):
             predictions.append(state.prediction)
-            errors = self._bottom_up(frame, state)
-            layer_errors.append(torch.stack([e.mean((1, 2, 3)) for e in errors], 1))  # (B, L)
+            errors, targets, upper_predictions = self._bottom_up(frame, state)
+            scored = errors
+            if cfg.detach_targets:
+                # An upper layer's loss term trains its prediction to follow its target, not the target to be
+                # predictable: with the target's gradient, the cheapest way to shrink the term is a constant
+                # target, which killed layers 2-3 (RECIPE.md). The target convolution still learns through the
+                # errors it feeds the layers above and the ConvLSTMs (the pixel loss's path).
+                scored = errors[:1] + [error_units(x.detach(), p) for x, p in zip(targets[1:], upper_predictions)]
+            layer_errors.append(torch.stack([e.mean((1, 2, 3)) for e in scored], 1))  # (B, L)
             if cfg.pixel_loss == "squared":
                 pixel_squared.append(squared_pixel_error(errors[0]))  # (B,)
             if t + 1 < steps:  # the update to T would predict a frame the sequence does not have
@@ -125,16 +139,17 @@ class MTAFAPredNet(nn.Module):
         layer_errors = torch.stack(layer_errors, 1)  # (B, T, L)
         squared = torch.stack(pixel_squared, 1) if cfg.pixel_loss == "squared" else None  # (B, T)
         return SequenceOutput(predictions=torch.stack(predictions, 1),  # (B, T, C, H, W)
-                              loss=sequence_loss(layer_errors, self.layer_weights, squared), layer_errors=layer_errors)
+                              loss=sequence_loss(layer_errors, self.layer_weights, squared), layer_errors=layer_errors,
+                              state=state)
 
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: PredNetState,
              return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:
         """Score `state.prediction` against `frame` (i_k), update with `action` (a_k) and return the
         prediction of frame k + 1 (B, C, H, W), the new state, and the internals if asked for."""
-        errors = self._bottom_up(frame, state)
+        errors, targets, _ = self._bottom_up(frame, state)
         attention = self._attention(action)  # (B, L, N)
         state = self._top_down(frame, errors, attention, state)
-        internals = self._internals(frame, errors, attention, state) if return_internals else None
+        internals = self._internals(frame, errors, targets, attention, state) if return_internals else None
         return state.prediction, state, internals
 
     def _attention(self, actions: torch.Tensor) -> torch.Tensor:
@@ -146,10 +161,13 @@ class MTAFAPredNet(nn.Module):
         scores = F.linear(scaled, self.attention.weight, self.attention.bias)  # (..., L N)
         return torch.softmax(scores.view(shape), -1)  # (..., L, N)
 
-    def _bottom_up(self, frame: torch.Tensor, state: PredNetState) -> list[torch.Tensor]:
-        """Eq 6-8 at time k: the error units E_l(k) of every layer."""
+    def _bottom_up(self, frame: torch.Tensor, state: PredNetState
+                   ) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
+        """Eq 6-8 at time k: the error units E_l(k) of every layer, the targets X_l(k) (the frame at the
+        bottom) and the upper layers' predictions X^_l(k) (l >= 2)."""
         pad, pool = self.config.padding, self.config.pool_size
         errors = [error_units(frame, state.prediction)]  # (B, 2C, H, W)
+        targets, predictions = [frame], []
         for l in range(1, self.config.num_layers):
             # F.conv2d on the modules' weights skips nn.Module.__call__: a tenth of the online step on CPU.
             conv = self.target_convs[l - 1]
@@ -159,7 +177,9 @@ class MTAFAPredNet(nn.Module):
             conv = self.prediction_convs[l]
             prediction = F.relu(F.conv2d(state.mixed[l], conv.weight, conv.bias, padding=pad))  # Eq 7
             errors.append(error_units(target, prediction))  # (B, 2 C_l, h, w), Eq 8
-        return errors
+            targets.append(target)
+            predictions.append(prediction)
+        return errors, targets, predictions
 
     def _top_down(self, frame: torch.Tensor, errors: list[torch.Tensor], attention: torch.Tensor,
                   state: PredNetState) -> PredNetState:
@@ -195,8 +215,8 @@ class MTAFAPredNet(nn.Module):
         output = F.conv2d(mixed_bottom, conv.weight, conv.bias, padding=self.config.padding)
         return pixel_head(self.config.head, output, last_frame)
 
-    def _internals(self, frame: torch.Tensor, errors: list[torch.Tensor], attention: torch.Tensor,
-                   state: PredNetState) -> StepInternals:
+    def _internals(self, frame: torch.Tensor, errors: list[torch.Tensor], targets: list[torch.Tensor],
+                   attention: torch.Tensor, state: PredNetState) -> StepInternals:
         num_units = self.config.num_units
         unit_outputs, unit_images = [], []
         for l, flat in enumerate(state.unit_outputs):
@@ -209,4 +229,5 @@ class MTAFAPredNet(nn.Module):
             unit_outputs.append(units)
             unit_images.append(image.unflatten(0, units.shape[:2]))  # (B, N, C_target, h, w)
         return StepInternals(unit_outputs=unit_outputs, mixed=list(state.mixed),
-                             attention=list(attention.unbind(1)), errors=errors, unit_images=unit_images)
+                             attention=list(attention.unbind(1)), errors=errors, targets=targets,
+                             unit_images=unit_images)

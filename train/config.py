@@ -25,7 +25,9 @@ class TrainConfig:
     seed: int = 0
     """Seed of the initial weights, the validation split and the batch sampling."""
     model: str = "mtafa"
-    """mtafa, prednet (no action, N = 1), lstm, lstm_action or copy_last."""
+    """mtafa, mtafa_noaction (N = 3, units mixed equally: the capacity-matched control), prednet (no action,
+    N = 1), convlstm_action (one action-conditioned ConvLSTM layer of similar size), lstm, lstm_action or
+    copy_last."""
     preset: str = "table1"
     """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1)."""
     head: str = ""
@@ -33,12 +35,23 @@ class TrainConfig:
     pixel_loss: str = ""
     """Frame-layer loss override: squared (the next-frame MSE) or absolute (PredNet's L1); empty: the
     preset's, squared."""
+    upper_targets: str = ""
+    """Override of how upper layers' loss terms treat their targets: detached (the default, see
+    model/config.py detach_targets) or trained (PredNet's loss, whose gradient reaches the target
+    convolution); empty: the preset's."""
+    target_bias: str = ""
+    """Override: with (the target convolutions of Eq 6 have a bias) or without (the default, model/config.py
+    target_bias); empty: the preset's."""
     batch: int = 16
-    """Windows per batch."""
+    """Sequences (streams or windows) per batch."""
     window: int = 12
-    """Frames per training window (0.24 s); the first frame of a window is never scored. Short windows
-    buy more steps per CPU-second; on the robot's data, 12 frames at lr 0.01 reached a lower validation
-    MSE in 1500 steps than 20 frames at lr 0.003 in twice the time (RECIPE.md of the shipped model)."""
+    """Frames per chunk (--sampling streams: consecutive chunks of an episode share one frame) or per
+    independent window (--sampling windows, whose first frame is never scored)."""
+    sampling: str = "streams"
+    """streams: every batch row walks through an episode in consecutive chunks with the model's state carried
+    between them (truncated backpropagation through time; the zero state only at an episode start), as the
+    model runs in evaluation and online; windows: independent random windows, each from the zero state.
+    The runs behind the default are in assets/model/RECIPE.md."""
     lr: float = 1e-2
     """Adam learning rate."""
     grad_clip: float = 1.0
@@ -57,8 +70,10 @@ class TrainConfig:
     """Rerun sink: file (RUN_DIR/train.rrd), spawn (open a viewer), 'connect ADDR', or none."""
     resume: bool = False
     """Continue the run in --out from its checkpoint (same config; --steps may grow)."""
-    threads: int = 2
-    """torch CPU threads per process (results are deterministic for a fixed seed and thread count)."""
+    threads: int = 0
+    """torch CPU threads per process; 0: automatic, half of the cores this process may use (train/threads.py:
+    more threads collapse beside another busy process). Results are deterministic for a fixed seed and
+    thread count."""
     device: str = "cpu"
     """cpu, or cuda (under torchrun, rank r uses GPU LOCAL_RANK; see train/distributed.py)."""
     max_loss: float = 10.0
@@ -68,8 +83,7 @@ class TrainConfig:
 
     def validate(self) -> None:
         """One-line ValueErrors naming the flag (called by `run`, so tyro shows no error box)."""
-        positive = {"steps": self.steps, "batch": self.batch, "eval_every": self.eval_every,
-                    "threads": self.threads}
+        positive = {"steps": self.steps, "batch": self.batch, "eval_every": self.eval_every}
         for name, value in positive.items():
             if value < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -79,12 +93,20 @@ class TrainConfig:
             raise ValueError(f"--lr must be a positive number, got {self.lr}")
         if not 0 < self.val_fraction < 1:
             raise ValueError(f"--val-fraction must be in (0, 1), got {self.val_fraction}")
+        if self.threads < 0:
+            raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
+        if self.sampling not in ("streams", "windows"):
+            raise ValueError(f"--sampling must be streams or windows, got {self.sampling!r}")
         if self.split not in ("episode", "variant"):
             raise ValueError(f"--split must be episode or variant, got {self.split!r}")
         if self.head not in ("", "residual", "direct"):
             raise ValueError(f"--head must be direct or residual, got {self.head!r}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.target_bias not in ("", "with", "without"):
+            raise ValueError(f"--target-bias must be with or without, got {self.target_bias!r}")
+        if self.upper_targets not in ("", "detached", "trained"):
+            raise ValueError(f"--upper-targets must be detached or trained, got {self.upper_targets!r}")
         if self.pixel_loss not in ("", "squared", "absolute"):
             raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
         if self.grad_clip < 0 or self.log_every < 0:

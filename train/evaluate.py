@@ -22,8 +22,10 @@ import tyro
 from collect import open_dataset
 from collect.dataset import Dataset
 from model import ModelConfig, build_model
+from train.activity import has_layers, layer_activity
 from train.checkpoint import load_checkpoint
-from train.trainer import frames_to_tensor
+from train.threads import resolve_threads
+from train.trainer import frames_to_tensor, validation_set
 
 log = logging.getLogger(__name__)
 
@@ -56,8 +58,8 @@ class EvalConfig:
     """Longest open-loop rollout, in steps (25 = 0.5 s)."""
     rollout_every: int = 25
     """Steps between rollout starts within an episode."""
-    threads: int = 2
-    """torch CPU threads."""
+    threads: int = 0
+    """torch CPU threads; 0: automatic (train/threads.py)."""
 
 
 @dataclass
@@ -148,6 +150,13 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         roll_soft += s
         roll_binary += b
         roll_starts += n
+    activity = None
+    if has_layers(model):
+        # Over every held-out episode (grouped by length), the whole episode from the zero state.
+        per_group = [(layer_activity(model, f, a), f.shape[0]) for f, a in
+                     validation_set(dataset, np.asarray(episode_ids), max_episodes=len(episode_ids),
+                                    max_frames=10**9).groups]
+        activity = _mean_activity(per_group)
     seconds = time.perf_counter() - t0
     denom = max(roll_starts, 1) * pixels
     mse, jmse, cmse = everything.mse(), junction.mse(), changed.mse()
@@ -159,10 +168,41 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         "changed_mse_soft": cmse[0], "changed_mse_binary": cmse[1],
         "per_variant_mse_soft": {k: v.mse()[0] for k, v in sorted(per_variant.items())},
         "rollout_mse_soft": (roll_soft / denom).tolist(), "rollout_mse_binary": (roll_binary / denom).tolist(),
+        "activity": activity,
         "frames": {"scored": everything.n // pixels, "junction": junction.n // pixels, "changed": changed.n // pixels,
                    "rollout_starts": roll_starts},
         "seconds": round(seconds, 2),
     }
+
+
+def _mean_activity(per_group: list[tuple[dict, int]]) -> dict:
+    """Episode-weighted mean of `layer_activity` results; a target channel counts as constant only if it is
+    constant in every group."""
+    weights = np.array([n for _, n in per_group], dtype=np.float64)
+    stds = np.average([a["temporal_std"] for a, _ in per_group], axis=0, weights=weights)
+    masks = [None if m is None else np.all([g["constant_channels"][l] for g, _ in per_group], axis=0)
+             for l, m in enumerate(per_group[0][0]["constant_channels"])]
+    return {"temporal_std": stds.tolist(), "temporal_std_ratio": (stds / stds[0]).tolist(),
+            "constant_target_channels": [None if m is None else float(np.mean(m)) for m in masks],
+            "constant_channels": [None if m is None else m.tolist() for m in masks]}
+
+
+def activity_lines(report: dict) -> list[str]:
+    """The per-layer activity table (PredNet-family models only)."""
+    rows = [(label, m["activity"]) for label, m in report["models"].items() if m.get("activity")]
+    if not rows:
+        return []
+    layers = len(rows[0][1]["temporal_std"])
+    head = " | ".join(f"L{l + 1} std (/ L1)" for l in range(layers))
+    const = " | ".join(f"L{l + 1} constant targets" for l in range(1, layers))
+    lines = ["", "Layer activity over the held-out episodes (temporal std of R_l, Eq 10, and its ratio to layer 1's; "
+             "fraction of target channels X_l, Eq 6, that never change):", "",
+             f"| model | {head} | {const} |", "|---|" + "---:|" * (2 * layers - 1)]
+    for label, a in rows:
+        stds = " | ".join(f"{v:.4f} ({r:.3f})" for v, r in zip(a["temporal_std"], a["temporal_std_ratio"]))
+        consts = " | ".join(f"{c:.2f}" for c in a["constant_target_channels"][1:])
+        lines.append(f"| {label} | {stds} | {consts} |")
+    return lines
 
 
 def _label(name: str, taken: dict) -> str:
@@ -189,6 +229,7 @@ def markdown_table(report: dict) -> str:
             f"{m['rms_eq11_soft']:.5f} | {m['junction_mse_soft']:.5f} | {m['changed_mse_soft']:.5f} | "
             + " / ".join(f"{v:.4f}" for v in ks) + " |"
         )
+    lines += activity_lines(report)
     if report["goals"]:
         lines += ["", "| goal | ratio | target | met |", "|---|---:|---:|---|"]
         for g in report["goals"]:
@@ -202,7 +243,7 @@ def run(cfg: EvalConfig) -> dict:
         raise ValueError(f"--episodes must be val or all, got {cfg.episodes!r}")
     if cfg.horizon < 1 or cfg.rollout_every < 1:
         raise ValueError("--horizon and --rollout-every must be >= 1")
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(resolve_threads(cfg.threads))
     dataset = open_dataset(cfg.data)
     main_model, main_ckpt = load_model(cfg.checkpoint)
     image_shape = list(dataset.data[IMAGE_KEY].shape[1:])

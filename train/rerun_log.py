@@ -76,7 +76,7 @@ class TrainingLogger:
     def open(cls, cfg: TrainConfig, run_dir: Path, model: torch.nn.Module, resumed_at: int | None) -> TrainingLogger:
         if cfg.rerun.strip() == "none":
             return cls(None, None, False)
-        layered = hasattr(model.config, "num_units") and model.name in ("mtafa", "prednet")
+        layered = hasattr(model.config, "num_units") and model.name in ("mtafa", "prednet", "mtafa_noaction")
         num_layers = model.config.num_layers if layered else 1
         num_units = model.config.num_units if layered else 1
         path = run_dir / "train.rrd"
@@ -96,6 +96,10 @@ class TrainingLogger:
     def log_validation(self, step: int, loss: float, layer_errors: list[float]) -> None:
         if self.viz is not None:
             self.viz.log_validation_loss(step, loss, layer_errors if self.layered else layer_errors[:1])
+
+    def log_activity(self, step: int, activity: dict) -> None:
+        if self.viz is not None and self.layered:
+            self.viz.log_activity(step, activity["temporal_std_ratio"], activity["constant_target_channels"])
 
     def log_sequence(self, step: int, model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> None:
         if self.viz is None or not self.layered:

@@ -1,8 +1,15 @@
-"""The training loop: windows from a dataset, Adam, clipping, validation, atomic checkpoints, resume.
+"""The training loop: chunks of episodes from a dataset, Adam, clipping, validation on whole held-out
+episodes, atomic checkpoints, resume.
+
+Batches come from `train/streams.py` (`--sampling streams`, the default): every row walks through an
+episode in consecutive chunks and the model's state is carried from chunk to chunk (truncated BPTT), so
+what lasts longer than a chunk can be learned; `--sampling windows` draws independent windows, each
+from the zero state. Validation runs whole held-out episodes from the zero state, as `linetracer-eval`
+and the live loop do.
 
 Deterministic on CPU for a fixed seed and thread count: the weights come from `torch.manual_seed`, the
-batches from a numpy generator whose state the checkpoint keeps, so a resumed run draws the same
-batches as an uninterrupted one and reaches the same loss.
+batches from a numpy generator whose state the checkpoint keeps (with the streams' positions and the
+carried state), so a resumed run draws the same batches as an uninterrupted one and reaches the same loss.
 """
 
 from __future__ import annotations
@@ -18,18 +25,22 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from collect import open_dataset
+from collect import keys, open_dataset
 from collect.dataset import Dataset
-from model import PRESETS, ModelConfig, build_model
+from model import PRESETS, ModelConfig, build_model, carry_state
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
 from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap
+from train.activity import has_layers, layer_activity
 from train.rerun_log import TrainingLogger
+from train.streams import EpisodeStreams, StreamState
+from train.threads import resolve_threads
 
 log = logging.getLogger(__name__)
 
-# Validation uses at most this many windows (every window-th start of the held-out episodes).
-MAX_VAL_WINDOWS = 256
+# Validation runs at most this many held-out episodes (spread over them), each up to MAX_VAL_FRAMES frames.
+MAX_VAL_EPISODES = 16
+MAX_VAL_FRAMES = 1000
 
 
 class TrainingError(RuntimeError):
@@ -58,9 +69,13 @@ def model_config_for(cfg: TrainConfig, image_shape: tuple[int, int]) -> ModelCon
         changes["head"] = cfg.head
     if cfg.pixel_loss:
         changes["pixel_loss"] = cfg.pixel_loss
+    if cfg.target_bias:
+        changes["target_bias"] = cfg.target_bias == "with"
+    if cfg.upper_targets:
+        changes["detach_targets"] = cfg.upper_targets == "detached"
     if cfg.model == "prednet":
         changes.update(num_units=1, use_action=False)
-    elif cfg.model == "lstm":
+    elif cfg.model in ("lstm", "mtafa_noaction"):
         changes["use_action"] = False
     return replace(base, **changes)
 
@@ -70,45 +85,86 @@ def frames_to_tensor(frames: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(frames.astype(np.float32)).unsqueeze(2)
 
 
-def _batch(windows, js, device: torch.device | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    frames, actions = windows.batch(js)
+def _tensors(frames: np.ndarray, actions: np.ndarray, device: torch.device | None = None
+             ) -> tuple[torch.Tensor, torch.Tensor]:
     frames, actions = frames_to_tensor(frames), torch.from_numpy(np.ascontiguousarray(actions, dtype=np.float32))
     if device is not None and device.type != "cpu":
         frames, actions = frames.to(device), actions.to(device)
     return frames, actions
 
 
-def validation_windows(dataset: Dataset, val_ids: np.ndarray, window: int):
-    windows = dataset.windows(val_ids, length=window, stride=window)
-    if len(windows) > MAX_VAL_WINDOWS:
-        keep = np.linspace(0, len(windows) - 1, MAX_VAL_WINDOWS).round().astype(np.int64)
-        windows.index = windows.index[keep]
-        windows.starts = windows.starts[keep]
-    return windows
+def _batch(windows, js, device: torch.device | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    return _tensors(*windows.batch(js), device)
+
+
+@dataclass
+class ValidationSet:
+    """Held-out episodes for validation, grouped by length so that each group is one batch."""
+
+    groups: list[tuple[torch.Tensor, torch.Tensor]]  # (B, T, 1, H, W) frames, (B, T, A) actions
+
+    def __len__(self) -> int:
+        return sum(len(frames) for frames, _ in self.groups)
+
+
+def validation_set(dataset: Dataset, val_ids: np.ndarray, device: torch.device | None = None,
+                   max_episodes: int = MAX_VAL_EPISODES, max_frames: int = MAX_VAL_FRAMES) -> ValidationSet:
+    """Up to `max_episodes` of `val_ids` (evenly spread), each whole up to `max_frames` frames."""
+    ids = np.asarray(val_ids, dtype=np.int64)
+    if len(ids) > max_episodes:
+        ids = ids[np.linspace(0, len(ids) - 1, max_episodes).round().astype(np.int64)]
+    by_length: dict[int, list[int]] = {}
+    for e in ids:
+        length = min(int(dataset.episode_lengths[e]), max_frames)
+        if length >= 2:
+            by_length.setdefault(length, []).append(int(e))
+    groups = []
+    for length, episodes in sorted(by_length.items()):
+        rows = dataset.episode_starts[episodes][:, None] + np.arange(length)  # (B, T)
+        groups.append(_tensors(dataset.data[keys.IMAGE][rows], dataset.data[keys.ACTION][rows], device))
+    return ValidationSet(groups)
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, windows, batch: int = 64,
-             device: torch.device | None = None) -> tuple[float, float, list[float]]:
-    """(mean loss, next-frame MSE on scored frames, per-layer mean error) over the validation windows."""
-    if len(windows) == 0:
+def validate(model: torch.nn.Module, episodes: ValidationSet) -> tuple[float, float, list[float]]:
+    """(mean loss, next-frame MSE on scored frames, per-layer mean error) over whole held-out episodes, each
+    from the zero state."""
+    if len(episodes) == 0:
         return math.nan, math.nan, []
     model.eval()
     losses, mses, layers, weights = [], [], [], []
-    for lo in range(0, len(windows), batch):
-        js = np.arange(lo, min(lo + batch, len(windows)))
-        frames, actions = _batch(windows, js, device)
+    for frames, actions in episodes.groups:
         out = model(frames, actions)
         losses.append(float(out.loss))
         mses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
         layers.append(out.layer_errors[:, 1:].mean((0, 1)).tolist())
-        weights.append(len(js))
+        weights.append(frames.shape[0] * (frames.shape[1] - 1))
     model.train()
     w = np.array(weights, dtype=np.float64) / sum(weights)
     return float(np.dot(w, losses)), float(np.dot(w, mses)), np.average(np.array(layers), axis=0, weights=w).tolist()
 
 
-def _payload(cfg, model, optimizer, rng, step, dataset, split, history) -> dict:
+def _flatten_state(state) -> list[torch.Tensor]:
+    """A model state (nested tuples of tensors) as a flat list, for the checkpoint (weights_only loads)."""
+    if isinstance(state, torch.Tensor):
+        return [state.detach().cpu()]
+    return [t for part in state for t in _flatten_state(part)]
+
+
+def _unflatten_state(template, tensors: list[torch.Tensor], device: torch.device):
+    """The inverse of `_flatten_state`, shaped like `template` (an `init_state`)."""
+    it = iter(tensors)
+
+    def build(part):
+        if isinstance(part, torch.Tensor):
+            return next(it).to(device)
+        built = [build(p) for p in part]
+        return type(part)(*built) if hasattr(part, "_fields") else type(part)(built)
+
+    return build(template)
+
+
+def _payload(cfg, model, optimizer, rng, step, dataset, split, history, streams=None, carried=None) -> dict:
     return {
         "model_name": model.name,
         "model_config": model.config.to_dict(),
@@ -122,6 +178,8 @@ def _payload(cfg, model, optimizer, rng, step, dataset, split, history) -> dict:
         "optimizer_state": optimizer.state_dict() if optimizer is not None else {},
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()},
         "history": history,
+        "streams": streams.state.to_dict() if streams is not None else None,
+        "carried_state": _flatten_state(carried) if carried is not None else None,
     }
 
 
@@ -134,11 +192,70 @@ def _check_resumable(ckpt: dict, cfg: TrainConfig, dataset: Dataset, path: Path)
         raise CheckpointError(f"{path}: --resume on another dataset (fingerprint differs from {cfg.data})")
 
 
+# The validation sequence logged to Rerun with the GU representations: its first frames.
+LOGGED_FRAMES = 48
+
+
+class _Batches:
+    """The training batches of a run: chunks of episode streams with the carried state (--sampling streams)
+    or independent windows from the zero state (--sampling windows), the global batch drawn identically on
+    every rank and sharded."""
+
+    def __init__(self, cfg: TrainConfig, dataset: Dataset, train_ids: np.ndarray, rng: np.random.Generator,
+                 world: World, model: torch.nn.Module, device: torch.device, ckpt: dict | None) -> None:
+        self.world, self.model, self.device = world, model, device
+        self.streams, self.windows, self.carried = None, None, None
+        global_batch = cfg.batch * world.size
+        if cfg.sampling == "streams":
+            saved = ckpt.get("streams") if ckpt is not None else None
+            self.streams = EpisodeStreams(dataset, train_ids, cfg.window, global_batch, rng,
+                                          StreamState.from_dict(saved) if saved else None)
+            self.fresh = model.init_state(cfg.batch, device)
+            self.carried = self.fresh
+            if ckpt is not None and ckpt.get("carried_state"):
+                self.carried = _unflatten_state(self.fresh, ckpt["carried_state"], device)
+        else:
+            self.windows = dataset.windows(train_ids, length=cfg.window, stride=1)
+            if len(self.windows) == 0:
+                raise ValueError(f"--window {cfg.window} is longer than every training episode of {cfg.data}")
+        self.rng, self.global_batch = rng, global_batch
+
+    def next(self) -> tuple[torch.Tensor, torch.Tensor, object]:
+        """(frames (B, T, 1, H, W), actions (B, T, A), the state to start from or None) of this rank."""
+        if self.streams is None:
+            js = self.rng.integers(0, len(self.windows), size=self.global_batch)
+            return (*_batch(self.windows, shard(js, self.world), self.device), None)
+        frames, actions, restart = self.streams.next()
+        mine = shard(np.arange(self.global_batch), self.world)
+        frames, actions = _tensors(frames[mine], actions[mine], self.device)
+        restart = torch.from_numpy(restart[mine]).to(self.device)
+        return frames, actions, carry_state(self.carried, self.fresh, restart)
+
+
+def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, batches: _Batches,
+                world: World) -> tuple[float, list[float]]:
+    """One optimiser step; returns the loss and the per-layer mean errors, averaged over the ranks."""
+    frames, actions, state = batches.next()
+    out = trained(frames, actions) if state is None else trained(frames, actions, state)
+    if state is not None:
+        batches.carried = out.state  # detached by carry_state before the next chunk
+    # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
+    reported = mean_over_ranks(torch.cat([out.loss.detach()[None],
+                                          out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
+    if optimizer is not None and math.isfinite(float(reported[0])) and float(reported[0]) <= cfg.max_loss:
+        optimizer.zero_grad(set_to_none=True)
+        out.loss.backward()
+        if cfg.grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+        optimizer.step()
+    return float(reported[0]), reported[1:].tolist()
+
+
 def run(cfg: TrainConfig) -> TrainResult:
     """Train as `cfg` says; returns where the checkpoint is and the final losses. Under torchrun, every
     rank calls this (train/distributed.py)."""
     cfg.validate()
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(resolve_threads(cfg.threads))
     world = init_world(cfg.device)
     try:
         return _run(cfg, world, device_for(cfg.device, world))
@@ -181,23 +298,23 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
         step = int(ckpt["step"])
         log.info("resuming %s at step %d", ckpt_path, step)
 
-    train_windows = dataset.windows(split[0], length=cfg.window, stride=1)
-    if len(train_windows) == 0:
-        raise ValueError(f"--window {cfg.window} is longer than every training episode of {cfg.data}")
-    val_windows = validation_windows(dataset, split[1], cfg.window)
     run_dir = Path(cfg.out)
     run_dir.mkdir(parents=True, exist_ok=True)
+    batches = _Batches(cfg, dataset, split[0], rng, world, model, device, ckpt)
+    val_set = validation_set(dataset, split[1], device)
     # Only rank 0 records; the others open no sink.
     logger = TrainingLogger.open(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, model,
                                  resumed_at=step if ckpt is not None else None)
     val_sample = None
-    if len(split[1]) and world.is_main:  # one fixed validation window for the Rerun views
-        val_sample = _batch(val_windows, [0], device)
+    if len(val_set) and world.is_main:  # one fixed validation sequence for the Rerun views
+        frames, actions = val_set.groups[0]
+        val_sample = frames[:1, :LOGGED_FRAMES], actions[:1, :LOGGED_FRAMES]
     trained = wrap(model, world, device)
 
     def checkpoint(at: int) -> None:
         if world.is_main:
-            save_checkpoint(ckpt_path, _payload(cfg, model, optimizer, rng, at, dataset, split, history))
+            save_checkpoint(ckpt_path, _payload(cfg, model, optimizer, rng, at, dataset, split, history,
+                                                batches.streams, batches.carried))
 
     if ckpt is None:
         checkpoint(0)
@@ -208,31 +325,23 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
                desc=f"train {cfg.model}", unit="step")
     try:
         while step < cfg.steps:
-            js = rng.integers(0, len(train_windows), size=cfg.batch * world.size)  # the global batch
-            frames, actions = _batch(train_windows, shard(js, world), device)
-            out = trained(frames, actions)
-            # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
-            reported = mean_over_ranks(torch.cat([out.loss.detach()[None],
-                                                  out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
-            loss_value = float(reported[0])
+            loss_value, layer_errors = _train_step(cfg, trained, optimizer, params, batches, world)
             if not math.isfinite(loss_value) or loss_value > cfg.max_loss:
                 raise TrainingError(
                     f"loss {loss_value:.4g} at step {step + 1} (limit {cfg.max_loss}); "
                     f"last good checkpoint: {ckpt_path} (step {history[-1]['step'] if history else 0})"
                 )
-            if optimizer is not None:
-                optimizer.zero_grad(set_to_none=True)
-                out.loss.backward()
-                if cfg.grad_clip > 0:
-                    torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-                optimizer.step()
             step += 1
             bar.update(1)
-            logger.log_train(step, loss_value, reported[1:].tolist())
+            logger.log_train(step, loss_value, layer_errors)
             if step % cfg.eval_every == 0 or step == cfg.steps:
-                val_loss, val_mse, val_layers = validate(model, val_windows, device=device)
-                history.append({"step": step, "train_loss": loss_value, "val_loss": val_loss,
-                                "val_frame_mse": val_mse, "val_layer_errors": val_layers})
+                val_loss, val_mse, val_layers = validate(model, val_set)
+                entry = {"step": step, "train_loss": loss_value, "val_loss": val_loss,
+                         "val_frame_mse": val_mse, "val_layer_errors": val_layers}
+                if world.is_main and len(val_set) and has_layers(model):
+                    entry["val_activity"] = layer_activity(model, *val_set.groups[0])
+                    logger.log_activity(step, entry["val_activity"])
+                history.append(entry)
                 logger.log_validation(step, val_loss, val_layers)
                 bar.set_postfix(train=f"{loss_value:.4f}", val=f"{val_loss:.4f}")
                 checkpoint(step)

@@ -95,6 +95,10 @@ LOSS_TRAIN = "loss/train"
 LOSS_VALIDATION = "loss/validation"
 LAYER_ERROR = "layer_error"
 """Unweighted mean error units per layer (Eq 8), below it `train/layer{l}` and `validation/layer{l}`."""
+ACTIVITY = "activity"
+"""Per validation, on `train_step`: per layer `activity/temporal_std_ratio/layer{l}` (temporal std of R_l
+over the held-out sequences relative to layer 1's) and `activity/constant_targets/layer{l}` (fraction of
+target channels X_l that never change)."""
 SUMMARY = "summary"
 """Per logged validation sequence, on `train_step`: mean attention and mean representation change."""
 SUMMARY_ATTENTION = "summary/attention"
@@ -149,3 +153,8 @@ def summary_change_path(layer: int) -> str:
 def label_path(key: str) -> str:
     # Dataset keys carry dots ("label.line"); escaping keeps any key one path part.
     return f"{LABELS}/{escape_entity_path_part(key)}"
+
+
+def activity_path(kind: str, layer: int) -> str:
+    """`kind`: "temporal_std_ratio" or "constant_targets"."""
+    return f"{ACTIVITY}/{kind}/layer{layer}"

@@ -68,6 +68,18 @@ class TrainingLogger:
         self._send_losses("validation", [int(train_step)], [float(loss)],
                           [[float(v) for v in layer_errors]] if layer_errors is not None else [[]])
 
+    def log_activity(self, train_step: int, temporal_std_ratio: Sequence[float],
+                     constant_targets: Sequence[float | None]) -> None:
+        """Per layer: the temporal std of R_l relative to layer 1's and the fraction of constant target
+        channels (None for the frame layer, which has no learned target)."""
+        if self.stream is None:
+            return
+        self.stream.set_time(paths.TIMELINE_TRAIN_STEP, sequence=int(train_step))
+        for layer, (ratio, constant) in enumerate(zip(temporal_std_ratio, constant_targets)):
+            self.stream.log(paths.activity_path("temporal_std_ratio", layer), rr.Scalars(float(ratio)))
+            if constant is not None:
+                self.stream.log(paths.activity_path("constant_targets", layer), rr.Scalars(float(constant)))
+
     def flush(self) -> None:
         if self.stream is None or not self._train_steps:
             return
@@ -274,6 +286,7 @@ def training_blueprint(num_layers: int, num_units: int) -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.TimeSeriesView(origin=paths.LOSS, name="Loss"),
             rrb.TimeSeriesView(origin=paths.LAYER_ERROR, name="Mean error units per layer"),
+            rrb.TimeSeriesView(origin=paths.ACTIVITY, name="Layer activity (R_l std / layer 1's; constant targets)"),
         ),
         rrb.Horizontal(
             *[rrb.TimeSeriesView(origin=paths.summary_attention_path(layer), name=f"L{layer} mean attention")

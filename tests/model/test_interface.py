@@ -15,7 +15,7 @@ TRAINABLE = [name for name in MODEL_NAMES if name != "copy_last"]
 
 
 def test_registry_names():
-    assert MODEL_NAMES == ("mtafa", "copy_last", "lstm", "lstm_action", "prednet")
+    assert MODEL_NAMES == ("mtafa", "copy_last", "lstm", "lstm_action", "prednet", "mtafa_noaction", "convlstm_action")
 
 
 @pytest.mark.parametrize("name", MODEL_NAMES)
@@ -45,7 +45,7 @@ def test_sequence_shapes_and_range(name, config):
     output = randomised(build_model(name, config))(frames, actions)
     assert output.predictions.shape == frames.shape
     assert output.predictions.min() >= 0 and output.predictions.max() <= 1
-    layers = config.num_layers if name in ("mtafa", "prednet") else 1
+    layers = config.num_layers if name in ("mtafa", "prednet", "mtafa_noaction") else 1
     assert output.layer_errors.shape == (3, 5, layers)
     assert output.loss.shape == ()
     assert output.frame_error.shape == ()

@@ -179,7 +179,8 @@ def test_without_action_units_are_mixed_equally():
 @pytest.mark.parametrize("head", ["residual", "direct"])
 def test_gradcheck(head):
     config = ModelConfig(image_shape=(4, 4), target_channels=(1, 2), unit_channels=(2, 2), num_units=2,
-                         taus=(1.0, 1.5), layer_loss_weights=(1.0, 0.1), head=head)
+                         taus=(1.0, 1.5), layer_loss_weights=(1.0, 0.1), head=head,
+                         detach_targets=False)  # detached targets are a chosen non-gradient: only exact without
     torch.manual_seed(0)
     model = randomised(MTAFAPredNet(config)).double()
     gen = torch.Generator().manual_seed(0)
@@ -221,9 +222,10 @@ def test_overfits_one_tiny_batch(head):
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
     losses = []
     for _ in range(300):  # the residual head, sure of the last frame at first, takes the longer
-        loss = model(frames, actions).loss
+        out = model(frames, actions)
         optimizer.zero_grad()
-        loss.backward()
+        out.loss.backward()
         optimizer.step()
-        losses.append(loss.item())
+        # The next-frame MSE: the upper layers' terms chase targets that keep changing (detach_targets).
+        losses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
     assert losses[-1] < 0.15 * losses[0]

@@ -1,0 +1,79 @@
+"""Episode streams (truncated BPTT batches), automatic threads, layer activity."""
+
+import numpy as np
+import pytest
+import torch
+
+from collect import open_dataset
+from model import ModelConfig, build_model
+from train.activity import layer_activity
+from train.checkpoint import load_checkpoint
+from train.config import TrainConfig
+from train.streams import EpisodeStreams
+from train.threads import available_cores, resolve_threads
+from train.trainer import run
+
+
+def test_streams_walk_episodes_in_chunks_that_share_a_frame(tiny_dataset):
+    ds = open_dataset(tiny_dataset)
+    ids = np.arange(ds.num_episodes)
+    streams = EpisodeStreams(ds, ids, length=10, batch=3, rng=np.random.default_rng(0))
+    images = ds.data["observation.image"]
+    previous = None
+    restarts = 0
+    for _ in range(60):
+        before = streams.state.episodes.copy(), streams.state.positions.copy()
+        frames, actions, restart = streams.next()
+        assert frames.shape == (3, 10, 8, 12) and actions.shape == (3, 10, 2)
+        for b in range(3):
+            episode, position = before[0][b], before[1][b]
+            start = ds.episode_starts[episode] + position
+            assert np.array_equal(frames[b], images[start:start + 10])
+            assert position + 10 <= ds.episode_lengths[episode]
+            assert restart[b] == (position == 0)
+            if previous is not None and not restart[b]:
+                assert np.array_equal(frames[b, 0], previous[b, -1])  # continues the last chunk
+        restarts += int(restart.sum())
+        previous = frames
+    assert restarts > 0  # 120-step episodes: every stream moved on to new episodes
+
+
+def test_resumed_stream_training_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+    def cfg(out, steps, **kw):
+        return TrainConfig(data=str(tiny_dataset), out=out, steps=steps, batch=3, window=8, eval_every=4,
+                           log_every=0, rerun="none", progress=False, threads=1, sampling="streams", **kw)
+
+    whole = run(cfg(tmp_path / "whole", 12))
+    run(cfg(tmp_path / "parts", 4))
+    resumed = run(cfg(tmp_path / "parts", 12, resume=True))
+    assert resumed.train_loss == whole.train_loss
+    a, b = load_checkpoint(tmp_path / "whole"), load_checkpoint(tmp_path / "parts")
+    assert a["streams"] == b["streams"]
+    assert all(torch.equal(a["model_state"][k], b["model_state"][k]) for k in a["model_state"])
+    # The history records each layer's activity over the held-out episodes.
+    activity = a["history"][-1]["val_activity"]
+    assert len(activity["temporal_std"]) == 3 and activity["temporal_std_ratio"][0] == 1.0
+
+
+def test_automatic_threads_leave_half_the_cores():
+    cores = available_cores()
+    assert resolve_threads(3) == 3
+    assert resolve_threads(0) == max(cores // 2, 1)
+    assert resolve_threads(0, processes=cores) == 1
+    with pytest.raises(ValueError, match="threads"):
+        resolve_threads(-1)
+
+
+def test_layer_activity_finds_a_dead_layer():
+    torch.manual_seed(0)
+    model = build_model("mtafa", ModelConfig())
+    frames = (torch.rand(2, 30, 1, 8, 12) > 0.7).float()
+    actions = torch.randn(2, 30, 2) * 5
+    alive = layer_activity(model, frames, actions)
+    assert alive["temporal_std"][0] > 0 and alive["constant_target_channels"][0] is None
+    with torch.no_grad():  # kill the top layer's targets: a negative bias no error can overcome
+        model.target_convs[1].weight.zero_()
+        model.target_convs[1].bias.fill_(-1.0)
+    dead = layer_activity(model, frames, actions)
+    assert dead["constant_target_channels"][2] == 1.0
+    assert dead["constant_channels"][2] == [True] * 8
