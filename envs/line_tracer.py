@@ -16,7 +16,8 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.track_index import TrackIndex
-from robot import TRACK_NAMES, ControllerConfig, LineFollower, SimConfig, Simulator, Track, load_track_json, make_track
+from robot import SEEDED_TRACK_NAMES, ControllerConfig, LineFollower, SimConfig, Simulator, Track, resolve_track
+from robot.tracks import check_track_spec
 
 OBS_KEYS = ("image", "line_sensors", "wheel_velocity")
 INFO_KEYS = (
@@ -34,6 +35,10 @@ START_YAW_NOISE_RAD = 0.1
 START_END_MARGIN_M = 0.3
 RENDER_WIDTH, RENDER_HEIGHT = 320, 240  # the tiny renderer costs ~0.4 us a pixel with the 2 mm floor
 RENDER_EXTENT_M = 1.2
+# A step of the main line's nearest point longer than this (the car moves < 1 cm a step) is a jump to
+# another strand of the line (a self-crossing line): progress is then measured near the last point.
+MAIN_JUMP_M = 0.05
+MAIN_SEARCH_M = 0.3
 # Distinct tracks (name, seed) kept per env: each costs a raster and an index (~0.3 s) to build.
 TRACK_CACHE_SIZE = 8
 
@@ -54,11 +59,7 @@ class _TrackEntry:
 
 def _check_track(track: Any) -> str | Path:
     """A built-in track name, or the Path of a .json track file."""
-    if isinstance(track, str) and track in TRACK_NAMES:
-        return track
-    if isinstance(track, (str, os.PathLike)) and str(track).lower().endswith(".json"):
-        return Path(track)
-    raise ValueError(f"unknown track {track!r}; valid tracks: {', '.join(TRACK_NAMES)}, or a path to a .json file")
+    return check_track_spec(track)
 
 
 def _check_start(start: Any) -> str | tuple[float, float, float]:
@@ -81,6 +82,25 @@ def _check_track_seed(seed: Any) -> int | None:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"track_seed must be None or an int >= 0, got {seed!r}")
     return int(seed)
+
+
+def _main_s_near(entry: _TrackEntry, x: float, y: float, s_m: float) -> float:
+    """Arc length of the point of the main line nearest (x, y) within MAIN_SEARCH_M of arc length `s_m`."""
+    v, cum = entry.main_vertices_m, entry.main_cum_m  # (K, 2), (K,)
+    total = cum[-1]
+    closed = entry.periods_m[entry.index.main_index] > 0
+    rel_s = cum[:-1] - s_m  # (K-1,) segment starts relative to s_m
+    if closed:
+        rel_s = (rel_s + total / 2) % total - total / 2
+    seg = np.flatnonzero(np.abs(rel_s) <= MAIN_SEARCH_M + np.diff(cum))
+    if not len(seg):
+        return s_m
+    a, d = v[seg], v[seg + 1] - v[seg]  # (P, 2)
+    rel = np.array((x, y)) - a
+    u = np.clip(np.einsum("ij,ij->i", rel, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
+    dist2 = np.einsum("ij,ij->i", rel - u[:, None] * d, rel - u[:, None] * d)
+    i = int(np.argmin(dist2))
+    return float(cum[seg[i]] + u[i] * (cum[seg[i] + 1] - cum[seg[i]]))
 
 
 class LineTracerEnv(gym.Env):
@@ -159,9 +179,9 @@ class LineTracerEnv(gym.Env):
 
     All keyword-only; `gymnasium.make("LineTracer-v0", track="junction", start="random")`.
     - `track="base"`: a name from `robot.TRACK_NAMES` or the path of a `.json` track file
-      (`robot.load_track_json`); anything else raises `ValueError` listing the valid names.
-    - `track_seed=None`: the seed of the `random` track; None draws one from `np_random` at each reset,
-      so every episode gets a new loop. Ignored by the other tracks.
+      (`robot.resolve_track`); anything else raises `ValueError` listing the valid names.
+    - `track_seed=None`: the seed of the `random` and `procedural` tracks; None draws one from
+      `np_random` at each reset, so every episode gets a new loop. Ignored by the other tracks.
     - `start="default"`: "default", "random" or `(x_m, y_m, yaw_rad)`, see Starting State.
     - `lost_line_timeout_s=1.0`: how long the line may be out of sight before termination (`math.inf`
       never terminates for it).
@@ -245,19 +265,20 @@ class LineTracerEnv(gym.Env):
 
     # --- tracks ----------------------------------------------------------------------------------
     def _load_track(self, spec: str | Path, seed: int | None) -> _TrackEntry:
-        key = (spec, seed if spec == "random" else None)
+        seeded = spec in SEEDED_TRACK_NAMES
+        key = (spec, seed if seeded else None)
         entry = self._tracks.get(key)
         if entry is not None:
             self._tracks.move_to_end(key)
             return entry
-        track = make_track(spec, seed) if isinstance(spec, str) else load_track_json(spec)
+        track = resolve_track(spec, seed or 0)
         main = track.line(track.main_line)
         v = main.vertices_m  # (K, 2)
         keep = np.r_[True, np.linalg.norm(np.diff(v, axis=0), axis=1) > 1e-12]
         v = v[keep]
         entry = _TrackEntry(
             track=track,
-            seed=seed if spec == "random" else -1,
+            seed=seed if seeded else -1,
             line_names=track.line_names(),
             index=TrackIndex(track),
             periods_m=tuple(ln.length_m if ln.closed else 0.0 for ln in track.lines),
@@ -304,7 +325,7 @@ class LineTracerEnv(gym.Env):
             spec = _check_track(options["track"]) if "track" in options else spec
             start = _check_start(options["start"]) if "start" in options else start
             track_seed = _check_track_seed(options["track_seed"]) if "track_seed" in options else track_seed
-        if spec == "random" and track_seed is None:
+        if spec in SEEDED_TRACK_NAMES and track_seed is None:
             seed_used = int(self.np_random.integers(2**31 - 1))
         else:
             seed_used = track_seed
@@ -355,6 +376,12 @@ class LineTracerEnv(gym.Env):
         period = entry.periods_m[entry.index.main_index]
         if period:
             main_step_m = (main_step_m + period / 2) % period - period / 2
+        if abs(main_step_m) > MAIN_JUMP_M:
+            # The nearest point jumped to another strand (a crossing): stay on the strand driven.
+            main_s_m = _main_s_near(entry, x, y, self._main_s_m)
+            main_step_m = main_s_m - self._main_s_m
+            if period:
+                main_step_m = (main_step_m + period / 2) % period - period / 2
         self._line, self._s_m, self._main_s_m = line, s_m, main_s_m
         self._lap_progress_m += main_step_m
 

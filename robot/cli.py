@@ -10,8 +10,8 @@ import tyro
 from robot.controller import ControllerConfig
 from robot.drive import drive
 from robot.sim import SimConfig
-from robot.track import TrackError, load_track_json
-from robot.tracks import make_track
+from robot.track import TrackError
+from robot.tracks import resolve_track
 
 
 @dataclass(frozen=True)
@@ -19,11 +19,11 @@ class SimCommand:
     """Drive the line tracer and print measurements."""
 
     track: str = "base"
-    """Built-in track (base, variant1, variant2, variant3, junction, random) or a .json track file."""
+    """Built-in track (base, variant1, variant2, variant3, junction, random, procedural) or a .json track file."""
     steps: int = 2000
     """Control steps of 0.02 s to drive (2000 = 40 s, about one lap of the base track)."""
     seed: int = 0
-    """Seed of the controller's exploration noise and branch choices, and of the random track."""
+    """Seed of the controller's exploration noise and branch choices, and of the random and procedural tracks."""
     exploration: bool = True
     """Exploration perturbations of the wheel commands (off: pure line following)."""
     gui: bool = False
@@ -35,7 +35,7 @@ def run(cmd: SimCommand) -> list[str]:
     # Validated here rather than in __post_init__, so a bad flag is one line, not tyro's error box.
     if cmd.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {cmd.steps}")
-    track = load_track_json(cmd.track) if cmd.track.endswith(".json") else make_track(cmd.track, seed=cmd.seed)
+    track = resolve_track(cmd.track, seed=cmd.seed)
     controller = ControllerConfig() if cmd.exploration else ControllerConfig().without_noise()
     report = drive(track, cmd.steps, cmd.seed, SimConfig(gui=cmd.gui), controller)
     return report.lines()

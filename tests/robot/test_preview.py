@@ -1,0 +1,43 @@
+import json
+import struct
+
+import pytest
+
+from robot import make_track
+from robot.preview import main
+
+
+def test_writes_a_png_and_a_summary(tmp_path, capsys):
+    out = tmp_path / "t.png"
+    assert main(["--track", "procedural", "--seed", "3", "--out", str(out)]) == 0
+    data = out.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n"
+    width, height = struct.unpack(">II", data[16:24])
+    track = make_track("procedural", 3)
+    x0, y0, x1, y1 = track.bounds_m()
+    assert abs(width - (x1 - x0) / 0.01) <= 1 and abs(height - (y1 - y0) / 0.01) <= 1  # 1 cm a pixel
+    text = capsys.readouterr().out
+    assert "line main (main)" in text and "drawn: seed=3" in text
+
+
+def test_family_flags_and_check(capsys):
+    assert main(["--track", "procedural", "--seed", "1", "--check", "--family.crossing-probability", "1",
+                 "--family.forks", "0", "0"]) == 0
+    assert capsys.readouterr().out == ""
+    assert main(["--track", "procedural", "--seed", "1", "--family.crossing-probability", "1",
+                 "--family.forks", "0", "0"]) == 0
+    assert "(cross)" in capsys.readouterr().out
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["--track", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("linetracer-track: unknown track") and err.count("\n") == 1
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"lines": [{"points": [[0, 0], [1e9, 0]]}]}))
+    assert main(["--track", str(bad), "--check"]) == 2
+    assert "limit" in capsys.readouterr().err
+    # A family value out of range is caught by tyro while parsing (its own message box), exit code 2.
+    with pytest.raises(SystemExit) as stop:
+        main(["--track", "procedural", "--family.width-m", "0.5", "0.6"])
+    assert stop.value.code == 2
