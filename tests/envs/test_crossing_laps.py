@@ -21,10 +21,13 @@ def test_figure_eight_laps_count_through_the_crossing(tmp_path):
         policy = ControllerPolicy(env, seed=seed)
         obs, info = env.reset(seed=seed)
         start = info["pose"][:2].copy()
-        driven = 0.0
+        driven, last = 0.0, 0.0
         for _ in range(3000):
             obs, _, terminated, truncated, info = env.step(policy(obs))
             assert not terminated
+            # Never a jump to the other strand at the crossing, not even for a step.
+            assert abs(info["lap_progress_m"] - last) < 0.02
+            last = info["lap_progress_m"]
             driven += float(np.hypot(*(info["pose"][:2] - start)))
             start = info["pose"][:2].copy()
             if truncated:
@@ -32,6 +35,7 @@ def test_figure_eight_laps_count_through_the_crossing(tmp_path):
         env.close()
         # Progress along the line equals the distance driven (no jump to the other strand), and laps
         # count whole laps of it.
+        assert driven > length
         assert info["lap_progress_m"] > 0
         assert abs(info["lap_progress_m"] - driven) < 0.05 * driven
         assert info["laps"] == int(driven // length)
