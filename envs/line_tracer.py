@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from envs.track_index import TrackIndex
-from robot import SEEDED_TRACK_NAMES, ControllerConfig, LineFollower, SimConfig, Simulator, Track, resolve_track
+from robot import SEEDED_TRACK_NAMES, ControllerConfig, FamilyConfig, LineFollower, SimConfig, Simulator, Track, resolve_track
 from robot.tracks import check_track_spec
 
 OBS_KEYS = ("image", "line_sensors", "wheel_velocity")
@@ -191,6 +191,8 @@ class LineTracerEnv(gym.Env):
       steps to real time.
     - `sim_config=None`: `robot.SimConfig` (car, sensors, timing); "human" turns its `gui` on.
     - `controller_config=None`: `robot.ControllerConfig` for `ControllerPolicy`; the env never uses it.
+    - `family=None`: the `robot.FamilyConfig` (or a dict of its fields) the `procedural` track draws from;
+      None: its defaults.
 
     `reset(seed=..., options={...})` takes the options `track`, `start` and `track_seed` (valid as the
     arguments above); they replace the arguments from that reset on. Other keys raise `ValueError`.
@@ -213,6 +215,7 @@ class LineTracerEnv(gym.Env):
         render_mode: str | None = None,
         sim_config: SimConfig | None = None,
         controller_config: ControllerConfig | None = None,
+        family: FamilyConfig | dict | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']} or None")
@@ -236,6 +239,11 @@ class LineTracerEnv(gym.Env):
         self.controller_config = controller_config
         self.lost_line_timeout_s = float(lost_line_timeout_s)
         self.cross_track_penalty = float(cross_track_penalty)
+        if isinstance(family, dict):
+            family = FamilyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in family.items()})
+        if family is not None and not isinstance(family, FamilyConfig):
+            raise ValueError(f"family must be a robot.FamilyConfig, a dict of its fields or None, got {family!r}")
+        self.family = family
         self._track_spec = _check_track(track)
         self._track_seed = _check_track_seed(track_seed)
         self._start = _check_start(start)
@@ -271,7 +279,7 @@ class LineTracerEnv(gym.Env):
         if entry is not None:
             self._tracks.move_to_end(key)
             return entry
-        track = resolve_track(spec, seed or 0)
+        track = resolve_track(spec, seed or 0, family=self.family)
         main = track.line(track.main_line)
         v = main.vertices_m  # (K, 2)
         keep = np.r_[True, np.linalg.norm(np.diff(v, axis=0), axis=1) > 1e-12]
