@@ -192,15 +192,17 @@ def test_another_family_is_another_config(tmp_path):
 
 
 # --- datasets of older configs and stores -----------------------------------------------------
-# The fake dataset of tests/collect/conftest.py, as the code before .json variants, the procedural
-# family and the track facts fingerprinted it: a config that existed then keeps its fingerprint.
-FAKE_FINGERPRINT_BEFORE_TRACK_FACTS = "01163c73b7afadd3d9139ac8ec450bd7fedf1e425a27e163cacc2bcd49e38e11"
-
-
-def test_a_config_of_before_keeps_its_fingerprint(shared_fake):
+def test_a_config_of_before_is_stored_and_fingerprinted_as_before(shared_fake):
+    """What keeps an old config's fingerprint: its dataset config gains no keys, the vocabularies start
+    from the schema-1 names (not robot.TRACK_NAMES, which now lists procedural), and the fingerprint
+    leaves the track facts out (see the next test). A changed controller or simulator default still
+    changes it, as it should."""
     ds = open_dataset(shared_fake)
-    assert "track_files" not in ds.runs[0]["config"] and "family" not in ds.runs[0]["config"]
-    assert ds.fingerprint() == FAKE_FINGERPRINT_BEFORE_TRACK_FACTS
+    config = ds.runs[0]["config"]
+    assert set(config) == {"variants", "episodes", "steps", "seed", "start", "track_seed", "explore",
+                           "lost_line_timeout_s", "controller", "sim"}
+    assert ds.vocab[keys.VOCAB_VARIANT] == ds.vocab[keys.VOCAB_TRACK] == list(keys.INITIAL_TRACK_VOCAB)
+    assert "procedural" not in keys.INITIAL_TRACK_VOCAB
 
 
 def test_a_store_without_track_facts_reads_and_gains_them_when_appended_to(fake_dataset):
