@@ -2,11 +2,13 @@
 other kinds than the built-in ones.
 
 `procedural_track(seed, config)` draws a closed main line shaped as a rounded polygon (straight edges
-joined by circular arcs, the tightest of radius `min_radius_m`), or with probability
+joined by circular arcs, the tightest of radius `min_radius_m`), convex or, with probability
+`concave_probability`, with one or two reflex corners dented into it; or with probability
 `crossing_probability` a figure-eight of two such lobes whose straight strands cross at an X. Then it
 may add sinusoidal wiggles on straight edges and passing loops (forks that leave the main line at
 about 20 degrees on a straight and rejoin it, as the built-in `junction` track). Line width and
-dashes are drawn once for the whole track. Every draw comes from `np.random.default_rng(seed)`, so a
+dashes are drawn once for the whole track. Every draw comes from `np.random.default_rng(seed)` (the
+dents from a second stream of the same seed, so a convex loop's draws do not depend on them), so a
 seed is a track; a shape that breaks a rule (lines closer than `CLEARANCE_M` away from the intended
 junctions, a turn tighter than the drawn radius) is redrawn from the same generator.
 """
@@ -34,7 +36,15 @@ FORK_OFFSET_M = 0.2
 FORK_RAMP_M = 0.7
 # A windowed sine over n >= 1 periods turns at most 1.37 times as tight as the plain sine A (2 pi / L)^2.
 _WIGGLE_CURVATURE_FACTOR = 1.5
+# A concave loop's reflex corners: each one added in the middle of an edge and pulled towards the
+# loop's centre, to this fraction of the edge midpoint's distance from it (1 leaves the edge straight;
+# deeper dents turn the neighbouring corners so sharply that their arcs no longer fit the edges).
+_DENT_DEPTH = (0.45, 0.75)
+# The concave draws come from a stream of their own, so a loop that stays convex is the same track its
+# seed drew before concave loops existed.
+_CONCAVE_STREAM = 1
 _ATTEMPTS = 200
+_DENT_ATTEMPTS = 100
 
 
 def _check_range(name: str, value: tuple, lo: float, hi: float) -> None:
@@ -79,6 +89,9 @@ class FamilyConfig:
     """Probability that the main line is a figure-eight crossing itself once (else a simple loop)."""
     crossing_angle_deg: tuple[float, float] = (40.0, 90.0)
     """Angle between the two strands at the crossing, degrees."""
+    concave_probability: float = 0.3
+    """Probability that a simple loop is concave (a kidney, or a peanut): one or two reflex corners
+    dented into it, where the line turns the other way. Never on a figure-eight."""
 
     def __post_init__(self) -> None:
         _check_range("width_m", self.width_m, 0.01, 0.06)
@@ -89,7 +102,7 @@ class FamilyConfig:
         _check_range("wiggle_amplitude_m", self.wiggle_amplitude_m, 0.0, 0.2)
         _check_range("wiggle_wavelength_m", self.wiggle_wavelength_m, 0.3, 5.0)
         _check_range("crossing_angle_deg", self.crossing_angle_deg, 30.0, 90.0)
-        for name in ("dash_probability", "wiggle_probability", "crossing_probability"):
+        for name in ("dash_probability", "wiggle_probability", "crossing_probability", "concave_probability"):
             _check_probability(name, getattr(self, name))
         f = self.forks
         if not (isinstance(f, tuple) and len(f) == 2 and all(isinstance(v, int) for v in f) and 0 <= f[0] <= f[1] <= 4):
@@ -195,6 +208,21 @@ def _loop_corners(rng: np.random.Generator, size_m: float) -> np.ndarray:
     stretch = rng.uniform(1.0, 1.5)
     corners = np.stack([stretch * r * np.cos(theta), r * np.sin(theta) / stretch], axis=1)
     return corners[::-1].copy() if rng.uniform() < 0.5 else corners
+
+
+def _dent(rng: np.random.Generator, corners: np.ndarray, count: int) -> np.ndarray:
+    """`corners` with `count` (1 or 2) reflex corners added, in the middle of an edge and, for two, of
+    the edge about opposite (a kidney, a peanut), pulled towards the centre."""
+    n = len(corners)
+    length = np.linalg.norm(np.roll(corners, -1, axis=0) - corners, axis=1)  # (n,) edge i: corner i -> i+1
+    first = int(np.argmax(length))  # the longest edge has the most room for the sharper corners
+    edges = {first} if count == 1 else {first, (first + n // 2) % n}
+    out = []
+    for i in range(n):
+        out.append(corners[i])
+        if i in edges:
+            out.append((corners[i] + corners[(i + 1) % n]) / 2 * rng.uniform(*_DENT_DEPTH))
+    return np.array(out)
 
 
 def _lobe_corners(rng: np.random.Generator, size_m: float, angle_rad: float) -> np.ndarray:
@@ -362,19 +390,30 @@ def procedural_track(seed: int, config: FamilyConfig = FamilyConfig()) -> Track:
         raise ValueError(f"procedural track seed must be an int >= 0, got {seed!r}")
     rng = np.random.default_rng(int(seed))
     d = _draw(rng, config)
-    for _ in range(_ATTEMPTS):
-        try:
-            return _build(rng, config, d, int(seed))
-        except _Reject:
-            continue
+    dent_rng = np.random.default_rng((int(seed), _CONCAVE_STREAM))
+    dents = 0
+    if d.crossing_angle_deg is None and dent_rng.uniform() < config.concave_probability:
+        # Two dents (a peanut) leave no stretch that turns one way long enough for a passing loop.
+        dents = int(dent_rng.integers(1, 3)) if d.forks == 0 else 1
+    # A loop that takes none of its dents in _DENT_ATTEMPTS shapes is drawn with one fewer, down to none:
+    # a concave_probability never makes a seed fail whose convex loops fit.
+    for count in range(dents, -1, -1):
+        for _ in range(_DENT_ATTEMPTS if count else _ATTEMPTS):
+            try:
+                return _build(rng, config, d, int(seed), dent_rng, count)
+            except _Reject:
+                continue
     raise TrackError(f"procedural track seed {seed}: no shape of the family fits ({_ATTEMPTS} attempts); "
                      f"widen FamilyConfig.loop_radius_m or ask for fewer forks")
 
 
-def _build(rng: np.random.Generator, cfg: FamilyConfig, d: _Draw, seed: int) -> Track:
+def _build(rng: np.random.Generator, cfg: FamilyConfig, d: _Draw, seed: int, dent_rng: np.random.Generator,
+           dents: int) -> Track:
     size = float(rng.uniform(*cfg.loop_radius_m))
     angle = math.radians(d.crossing_angle_deg) if d.crossing_angle_deg is not None else None
     corners = _loop_corners(rng, size) if angle is None else _figure_eight_corners(rng, size, angle)
+    if dents:
+        corners = _dent(dent_rng, corners, dents)
     radii = _corner_radii(rng, corners, d.radius_m)
     main, straights, _ = _rounded_polygon(corners, radii)
     crossing_edges: set[int] = set()
@@ -428,6 +467,7 @@ def _build(rng: np.random.Generator, cfg: FamilyConfig, d: _Draw, seed: int) -> 
         "wiggle_amplitude_m": d.wiggle[0] if d.wiggle else None,
         "wiggle_wavelength_m": d.wiggle[1] if d.wiggle else None,
         "forks": d.forks, "crossings": 0 if angle is None else 1, "crossing_angle_deg": d.crossing_angle_deg,
+        "concave_corners": dents,
         "family": cfg.to_dict(),
     }
     return Track(name="procedural", lines=tuple(lines), start_pose=start_pose, junctions=tuple(junctions),

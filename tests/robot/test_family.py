@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from robot import FamilyConfig, LineFollower, Simulator, Track, TrackError, make_track, procedural_track, rasterize
+from robot.drive import drive
 from robot.family import CLEARANCE_M, turn_radii_m
 from robot.track import Line
 
@@ -81,6 +82,8 @@ def test_config_validation_names_the_field():
         FamilyConfig(crossing_probability=1.5)
     with pytest.raises(ValueError, match="forks"):
         FamilyConfig(forks=(0, 9))
+    with pytest.raises(ValueError, match="concave_probability"):
+        FamilyConfig(concave_probability=-0.1)
     with pytest.raises(ValueError, match="wiggle_amplitude_m"):
         FamilyConfig(wiggle_amplitude_m=(0.2, 0.2), wiggle_wavelength_m=(0.3, 0.3), min_radius_m=(0.5, 0.5))
 
@@ -124,6 +127,57 @@ def test_controller_follows_the_tightest_turns():
     for seed in range(2):
         _, worst = _drive(procedural_track(seed, cfg), 1200, seed)
         assert worst <= 10
+
+
+CONCAVE = dict(concave_probability=1.0, crossing_probability=0.0)
+
+
+def _turning_deg(points_m: np.ndarray) -> tuple[float, float]:
+    """Total left and right turning (degrees) around a closed line's points."""
+    step = np.roll(points_m, -1, axis=0) - points_m  # (K, 2)
+    heading = np.arctan2(step[:, 1], step[:, 0])
+    turn = (np.roll(heading, -1) - heading + math.pi) % (2 * math.pi) - math.pi  # (K,)
+    return math.degrees(turn[turn > 0].sum()), math.degrees(-turn[turn < 0].sum())
+
+
+def test_concave_loops_turn_both_ways_within_the_rules():
+    dents = set()
+    for seed in range(8):
+        track = procedural_track(seed, FamilyConfig(**CONCAVE))
+        d, main = track.drawn, track.line("main").vertices_m[:-1]
+        dents.add(d["concave_corners"])
+        left, right = _turning_deg(main)
+        # Once round (360 degrees net), plus a reflex turn the other way at each dent.
+        assert abs(abs(left - right) - 360) < 1 and min(left, right) > 10 * d["concave_corners"] > 0, (seed, left, right)
+        assert turn_radii_m(main).min() >= d["min_radius_m"] * (1 - 1e-6)
+        s = np.arange(len(main)) * 0.01
+        gap = np.abs(s[:, None] - s[None])
+        gap = np.minimum(gap, s[-1] - gap)
+        close = (np.linalg.norm(main[:, None] - main[None], axis=2) < CLEARANCE_M) & (gap > 0.5)
+        assert not close.any(), seed
+    assert dents == {1, 2}  # kidneys and peanuts
+
+
+def test_convex_loops_are_the_tracks_they_were_without_concave_ones():
+    # The dents draw from their own stream: a loop left convex is the seed's track with concave loops off.
+    kept = 0
+    for seed in range(10):
+        track, off = procedural_track(seed), procedural_track(seed, FamilyConfig(concave_probability=0.0))
+        assert off.drawn["concave_corners"] == 0
+        if track.drawn["concave_corners"] == 0:
+            kept += 1
+            np.testing.assert_array_equal(track.lines[0].points_m, off.lines[0].points_m)
+            assert track.start_pose == off.start_pose and len(track.lines) == len(off.lines)
+    assert 0 < kept < 10
+
+
+def test_controller_follows_concave_loops():
+    # Seed 6 is a peanut (two dents), 7 a kidney with a passing loop.
+    for seed, dents in ((6, 2), (7, 1)):
+        track = procedural_track(seed, FamilyConfig(**CONCAVE))
+        assert track.drawn["concave_corners"] == dents
+        report = drive(track, 2500, seed)
+        assert report.laps >= 1 and report.line_losses == 0, (seed, report.lines())
 
 
 def test_too_large_track_is_a_one_line_error():
