@@ -4,11 +4,16 @@ throughput, in one run on a small freshly collected dataset.
 Rows: training steps/s, sequences/s and frames/s with `--rerun none` and with the default file sink at
 the default logging interval (losses every step, a validation sequence with the GU representations
 every `--log-every` steps); the logging cost as a fraction of training time; evaluation frames/s.
+
+`--busy`: instead, training's rate alone and beside one busy process (a spinning Python loop) at the
+automatic thread count (train/threads.py) and at 2 threads, interleaved, as the ratio busy / alone of each
+(the goal on 2 cores: >= 0.4 at the default).
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -21,7 +26,36 @@ from train.config import TrainConfig
 from train.rerun_log import TrainingLogger
 from train.evaluate import EvalConfig
 from train.evaluate import run as evaluate
+from train.threads import resolve_threads
 from train.trainer import run as train
+
+_SPIN = "while True: pass"
+
+
+def _collect_small(data: Path) -> None:
+    subprocess.run([sys.executable, "-m", "collect.cli", "--out", str(data), "--variants", "base,junction",
+                    "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
+
+
+def busy_rows(data: Path, tmp: Path, steps: int, repeats: int) -> list[tuple[str, float, float, float]]:
+    """(label, alone seq/s, busy seq/s, ratio) for the automatic thread count and for 2 threads: medians of
+    `repeats` interleaved alone / beside-a-spinning-process pairs."""
+    rows = []
+    for label, threads in ((f"automatic ({resolve_threads(0)} thread(s))", 0), ("2 threads", 2)):
+        alone, busy = [], []
+        for repeat in range(repeats):
+            base = TrainConfig(data=data, out=tmp / f"alone-{threads}-{repeat}", steps=steps, rerun="none",
+                               progress=False, threads=threads, eval_every=steps, log_every=0)
+            alone.append(train(base).sequences_per_s)
+            spinner = subprocess.Popen([sys.executable, "-c", _SPIN])
+            try:
+                busy.append(train(replace(base, out=tmp / f"busy-{threads}-{repeat}")).sequences_per_s)
+            finally:
+                spinner.kill()
+                spinner.wait()
+        a, b = statistics.median(alone), statistics.median(busy)
+        rows.append((label, a, b, b / a))
+    return rows
 
 
 @contextmanager
@@ -58,15 +92,29 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=500, help="training steps per timed run")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per row (best is kept)")
     parser.add_argument("--log-every", type=int, default=500, help="as linetracer-train --log-every")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads (0: automatic)")
+    parser.add_argument("--busy", action="store_true", help="measure training beside one busy process instead")
     args = parser.parse_args(argv)
+    if args.busy:
+        with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
+            tmp = Path(tmp)
+            data = args.data
+            if data is None:
+                data = tmp / "data.zarr"
+                _collect_small(data)
+            rows = busy_rows(data, tmp, args.steps, args.repeats)
+        print(f"{args.steps} steps per run, median of {args.repeats} interleaved pairs\n")
+        print("| threads | alone sequences/s | beside a busy process | busy / alone |")
+        print("|---|---:|---:|---:|")
+        for label, a, b, ratio in rows:
+            print(f"| {label} | {a:.1f} | {b:.1f} | {ratio:.2f} |")
+        return 0
     with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
         tmp = Path(tmp)
         data = args.data
         if data is None:
             data = tmp / "data.zarr"
-            subprocess.run([sys.executable, "-m", "collect.cli", "--out", str(data), "--variants", "base,junction",
-                            "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
+            _collect_small(data)
         base = TrainConfig(data=data, out=tmp / "none", steps=args.steps, rerun="none", progress=False,
                            threads=args.threads, eval_every=max(args.steps // 2, 1), log_every=args.log_every)
         configs = (("no logging", base),
@@ -87,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.perf_counter()
         report = evaluate(EvalConfig(checkpoint=tmp / "none-0", data=data, out=tmp / "eval.json", threads=args.threads))
         eval_s = time.perf_counter() - t0
-    print(f"{args.steps} steps of batch {base.batch} x {base.window} frames, {args.threads} threads\n")
+    print(f"{args.steps} steps of batch {base.batch} x {base.window} frames, {resolve_threads(args.threads)} threads\n")
     print("| training | loop s | sequences/s | frames/s |")
     print("|---|---:|---:|---:|")
     for label, wall, seqs in rows:

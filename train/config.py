@@ -53,7 +53,10 @@ class TrainConfig:
     model runs in evaluation and online; windows: independent random windows, each from the zero state.
     The runs behind the default are in assets/model/RECIPE.md."""
     lr: float = 1e-2
-    """Adam learning rate."""
+    """Adam learning rate (the peak, with --lr-schedule cosine)."""
+    lr_schedule: str = "cosine"
+    """cosine: the learning rate falls from --lr to a tenth of it along a half cosine over --steps (the
+    schedule follows --steps, also when a resumed run grows it); constant: --lr throughout."""
     grad_clip: float = 1.0
     """Clip the gradient norm to this (0: off)."""
     val_fraction: float = 0.2
@@ -103,6 +106,8 @@ class TrainConfig:
             raise ValueError(f"--head must be direct or residual, got {self.head!r}")
         if self.device not in ("cpu", "cuda"):
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
+        if self.lr_schedule not in ("cosine", "constant"):
+            raise ValueError(f"--lr-schedule must be cosine or constant, got {self.lr_schedule!r}")
         if self.target_bias not in ("", "with", "without"):
             raise ValueError(f"--target-bias must be with or without, got {self.target_bias!r}")
         if self.upper_targets not in ("", "detached", "trained"):

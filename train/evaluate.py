@@ -54,6 +54,9 @@ class EvalConfig:
     """More checkpoints to score the same way (e.g. lstm, lstm_action, prednet runs)."""
     episodes: str = "val"
     """val: the checkpoint's held-out episodes (needs the dataset it was trained on); all: every episode."""
+    variants: str = ""
+    """Comma-separated variants: score only those episodes (e.g. the built-in tracks of a mixed dataset);
+    empty: all."""
     horizon: int = 25
     """Longest open-loop rollout, in steps (25 = 0.5 s)."""
     rollout_every: int = 25
@@ -258,6 +261,14 @@ def run(cfg: EvalConfig) -> dict:
             raise ValueError(f"{cfg.checkpoint}: the run held out no episodes (use --episodes all on another dataset)")
     else:
         episode_ids = list(range(dataset.num_episodes))
+    if cfg.variants:
+        wanted = [v.strip() for v in cfg.variants.split(",") if v.strip()]
+        unknown = [v for v in wanted if v not in dataset.variants]
+        if unknown:
+            raise ValueError(f"--variants: {', '.join(unknown)} not in {cfg.data} (it has {', '.join(dataset.variants)})")
+        episode_ids = [e for e in episode_ids if dataset.episode_variants[e] in wanted]
+        if not episode_ids:
+            raise ValueError(f"--variants {cfg.variants}: no {cfg.episodes} episodes of these variants")
     entries = [(cfg.checkpoint, main_model, main_ckpt)]
     for path in cfg.baselines:
         model, ckpt = load_model(path)

@@ -232,9 +232,24 @@ class _Batches:
         return frames, actions, carry_state(self.carried, self.fresh, restart)
 
 
+# The cosine schedule ends at this fraction of the peak learning rate.
+FINAL_LR_FRACTION = 0.1
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """The learning rate of optimiser step `step` (0-based) of a run of cfg.steps."""
+    if cfg.lr_schedule == "constant":
+        return cfg.lr
+    progress = min(step / max(cfg.steps - 1, 1), 1.0)
+    return cfg.lr * (FINAL_LR_FRACTION + (1 - FINAL_LR_FRACTION) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
 def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, batches: _Batches,
-                world: World) -> tuple[float, list[float]]:
+                world: World, step: int) -> tuple[float, list[float]]:
     """One optimiser step; returns the loss and the per-layer mean errors, averaged over the ranks."""
+    if optimizer is not None:
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate(cfg, step)
     frames, actions, state = batches.next()
     out = trained(frames, actions) if state is None else trained(frames, actions, state)
     if state is not None:
@@ -318,14 +333,14 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
 
     if ckpt is None:
         checkpoint(0)
-    t_start = time.perf_counter()
+    t_start, cpu_start = time.perf_counter(), time.process_time()
     start_step = step
     loss_value = math.nan
     bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not world.is_main,
                desc=f"train {cfg.model}", unit="step")
     try:
         while step < cfg.steps:
-            loss_value, layer_errors = _train_step(cfg, trained, optimizer, params, batches, world)
+            loss_value, layer_errors = _train_step(cfg, trained, optimizer, params, batches, world, step)
             if not math.isfinite(loss_value) or loss_value > cfg.max_loss:
                 raise TrainingError(
                     f"loss {loss_value:.4g} at step {step + 1} (limit {cfg.max_loss}); "
@@ -350,7 +365,7 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     finally:
         bar.close()
         logger.close()
-    seconds = time.perf_counter() - t_start
+    seconds, cpu_seconds = time.perf_counter() - t_start, time.process_time() - cpu_start
     last = history[-1] if history else {"train_loss": loss_value, "val_loss": math.nan, "val_frame_mse": math.nan}
     result = TrainResult(
         run_dir=run_dir, checkpoint=ckpt_path, step=step, train_loss=float(last["train_loss"]),
@@ -362,6 +377,8 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     (run_dir / "metrics.json").write_text(json.dumps({
         "step": result.step, "train_loss": result.train_loss, "val_loss": result.val_loss,
         "val_frame_mse": result.val_frame_mse, "seconds": round(seconds, 2),
+        # CPU time of this process (all its threads): what the run costs, whatever else shared the machine.
+        "cpu_seconds": round(cpu_seconds, 2),
         "sequences_per_s": round(result.sequences_per_s, 2), "history": history,
     }, indent=1))
     return result

@@ -106,7 +106,11 @@ def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
                                  baselines=(tmp_path / "p",), horizon=5, rollout_every=20, threads=1))
     assert set(report["models"]) == {"copy_last", "mtafa", "prednet"}
     assert json.loads(out.read_text())["dataset"]["fingerprint"] == open_dataset(tiny_dataset).fingerprint()
-    assert out.with_suffix(".md").read_text().count("| mtafa |") == 1
+    table = out.with_suffix(".md").read_text()
+    assert table.count("| mtafa | `") == 1  # one row in the metrics table
+    assert table.count("| mtafa | ") == 2 and "| prednet | " in table  # and one each in the layer activity table
+    assert report["models"]["copy_last"]["activity"] is None
+    assert len(report["models"]["mtafa"]["activity"]["temporal_std"]) == 3
     # copy-last's MSE is exactly the mean squared frame-to-frame change of the held-out episodes.
     ds = open_dataset(tiny_dataset)
     sq, n = 0.0, 0

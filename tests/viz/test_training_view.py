@@ -37,6 +37,7 @@ def training_file(tmp_path_factory):
         for step in range(10):  # 10 is not a multiple of flush_every: close must send the rest
             logger.log_train_loss(step, 1.0 / (step + 1), [0.3, 0.2, 0.1])
         logger.log_validation_loss(9, 0.7, [0.5, 0.4, 0.3])
+        logger.log_activity(9, [1.0, 0.4, 0.2], [None, 0.0, 0.125])
         logger.log_validation_sequence(5, **sequences[0])
         logger.log_validation_sequence(10, **sequences[1])
         logger.close()
@@ -52,6 +53,10 @@ def test_training_file_is_verified_with_every_loss(training_file):
     for layer in range(L):
         assert rec.rows[paths.layer_error_path("train", layer)] == 10
         assert rec.rows[paths.layer_error_path("validation", layer)] == 1
+        assert rec.rows[paths.activity_path("temporal_std_ratio", layer)] == 1
+    # The frame layer has no learned target: no constant-target series for it.
+    assert paths.activity_path("constant_targets", 0) not in rec.rows
+    assert all(rec.rows[paths.activity_path("constant_targets", layer)] == 1 for layer in range(1, L))
 
 
 def test_sequences_lie_end_to_end_on_val_frame(training_file):
