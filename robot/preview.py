@@ -3,6 +3,8 @@ print a summary and write a PNG of the floor with the start pose, regions and ju
 
 from __future__ import annotations
 
+import contextlib
+import io
 import math
 import sys
 from dataclasses import dataclass, fields
@@ -128,9 +130,29 @@ def run(cfg: TrackCommand) -> list[str]:
     return lines
 
 
+def _parse(argv: list[str] | None) -> TrackCommand:
+    """tyro's parse of `argv`. A value a nested config refuses (`--family.width-m 0.5 0.6`: FamilyConfig
+    raises in `__post_init__` while tyro builds it) tyro reports in a box of its own and exits 2; here
+    that ValueError is raised instead, for `main` to print as one line like every other error."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            cfg = tyro.cli(TrackCommand, args=argv)
+    except SystemExit as stop:
+        error = stop.__context__  # tyro exits while handling its wrapper of the config's ValueError
+        while error is not None and not isinstance(error, ValueError):
+            error = error.__context__
+        if stop.code not in (0, None) and error is not None:
+            raise error from None
+        sys.stderr.write(captured.getvalue())  # other parse errors: tyro's own message
+        raise
+    sys.stderr.write(captured.getvalue())
+    return cfg
+
+
 def main(argv: list[str] | None = None) -> int:
     try:
-        cfg = tyro.cli(TrackCommand, args=argv)
+        cfg = _parse(argv)
         for line in run(cfg):
             print(line)
     except (TrackError, ValueError, OSError) as err:

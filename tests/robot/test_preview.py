@@ -1,5 +1,7 @@
 import json
 import struct
+import subprocess
+import sys
 
 import pytest
 
@@ -37,7 +39,25 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     bad.write_text(json.dumps({"lines": [{"points": [[0, 0], [1e9, 0]]}]}))
     assert main(["--track", str(bad), "--check"]) == 2
     assert "limit" in capsys.readouterr().err
-    # A family value out of range is caught by tyro while parsing (its own message box), exit code 2.
+
+
+
+def test_bad_family_value_is_one_line_and_exit_2(capsys):
+    # FamilyConfig refuses it while tyro parses (tyro would draw its box): one line, the field named.
+    assert main(["--track", "procedural", "--family.width-m", "0.5", "0.6"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("linetracer-track: FamilyConfig.width_m must be") and err.count("\n") == 1, err
+    assert main(["--family.concave-probability", "2"]) == 2
+    assert capsys.readouterr().err.startswith("linetracer-track: FamilyConfig.concave_probability must be")
+    # A flag tyro itself refuses still gets tyro's message and exit status.
     with pytest.raises(SystemExit) as stop:
-        main(["--track", "procedural", "--family.width-m", "0.5", "0.6"])
-    assert stop.value.code == 2
+        main(["--no-such-flag"])
+    assert stop.value.code == 2 and "no-such-flag" in capsys.readouterr().err
+
+
+def test_the_command_prints_a_bad_family_value_as_one_line():
+    done = subprocess.run([sys.executable, "-m", "robot.preview", "--track", "procedural", "--family.forks", "0", "9"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    lines = [ln for ln in done.stderr.splitlines() if not ln.startswith("pybullet build time")]
+    assert len(lines) == 1 and lines[0].startswith("linetracer-track: FamilyConfig.forks must be"), done.stderr
