@@ -156,7 +156,7 @@ def paired_overhead(variants: Sequence[str], steps: int, pairs: int) -> list[flo
     import math
     import pickle
 
-    from collect.plan import new_run, plan_episodes
+    from collect.config import new_run, plan_episodes
     from collect.record import close_envs, record_episode, warm_up
     from robot import LineFollower, Simulator, make_track
 

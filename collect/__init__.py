@@ -15,13 +15,13 @@ from importlib import import_module
 _EXPORTS = {
     "CollectConfig": "collect.config",
     "Dataset": "collect.dataset",
-    "DatasetError": "collect.errors",
-    "EpisodeRecord": "collect.episode",
+    "DatasetError": "collect.keys",
+    "EpisodeRecord": "collect.record",
     "Windows": "collect.dataset",
-    "format_summary": "collect.summary",
+    "format_summary": "collect.inspect",
     "open_dataset": "collect.dataset",
     "run": "collect.runner",
-    "summarize": "collect.summary",
+    "summarize": "collect.inspect",
 }
 
 __all__ = sorted(_EXPORTS)

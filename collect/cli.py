@@ -22,9 +22,9 @@ PROG = "linetracer-collect"
 def main(argv: Sequence[str] | None = None) -> int:
     cfg = parse(CollectConfig, argv, PROG)
     logging.basicConfig(level=logging.INFO, format=f"{PROG}: %(message)s")
-    from collect.errors import DatasetError
+    from collect.inspect import format_summary
+    from collect.keys import DatasetError
     from collect.runner import run
-    from collect.summary import format_summary
 
     try:
         summary = run(cfg)

@@ -1,7 +1,7 @@
 """Reading trajectory datasets for training: episodes, train/validation splits, and windows of T
 consecutive steps that never cross an episode boundary.
 
-    ds = open_dataset("data/lt.zarr")  # or a URL: "s3://bucket/lt.zarr" (see collect.location)
+    ds = open_dataset("data/lt.zarr")  # or a URL: "s3://bucket/lt.zarr" (see collect.store)
     train_ids, val_ids = ds.split(val_fraction=0.2, seed=0)
     windows = ds.windows(train_ids, length=16)
     frames, actions = windows.get(0)  # (16, 8, 12) uint8, (16, 2) float32
@@ -20,9 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from collect import keys
-from collect.errors import DatasetError
-from collect.layout import check_episode_ends, open_arrays, open_group, read_all_committed
-from collect.location import as_location
+from collect.keys import DatasetError
+from collect.store import as_location, check_episode_ends, open_arrays, open_group, read_all_committed
 
 
 def open_dataset(path: str | Path) -> Dataset:

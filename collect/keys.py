@@ -1,4 +1,5 @@
-"""Dataset keys, array layout and vocabularies of a trajectory store, defined once.
+"""Dataset keys, array layout and vocabularies of a trajectory store, defined once, and `DatasetError`,
+what every part of the package raises about a store (free of zarr, so recording workers import it cheaply).
 
 Time-first arrays under `data/` hold every step of every episode, concatenated; `meta/` holds one
 entry per episode. Step k of an episode pairs the frame i_k with the wheel command u_k executed
@@ -8,6 +9,12 @@ entry per episode. Step k of an episode pairs the frame i_k with the wheel comma
 from __future__ import annotations
 
 import numpy as np
+
+
+class DatasetError(ValueError):
+    """A dataset path that cannot be used: missing, corrupt, locked, or of another config.
+    The message is one line that starts with the path."""
+
 
 SCHEMA_VERSION = 1
 FORMAT = "linetracer.trajectories"

@@ -22,14 +22,13 @@ from concurrent.futures import Future, ProcessPoolExecutor
 from tqdm import tqdm
 
 from collect import keys
-from collect.config import CollectConfig
+from collect.config import CollectConfig, EpisodeTask, new_run, plan_episodes, planned, reconcile
 from collect.dataset import open_dataset
-from collect.errors import DatasetError
-from collect.episode import EpisodeRecord
-from collect.plan import EpisodeTask, new_run, plan_episodes, planned, reconcile
-from collect.location import as_location
-from collect.store import StoreWriter, is_vacant, remove_dataset
-from collect.summary import summarize
+from collect.inspect import summarize
+from collect.keys import DatasetError
+from collect.record import EpisodeRecord
+from collect.store import as_location, is_vacant, remove_dataset
+from collect.writer import StoreWriter
 
 log = logging.getLogger(__name__)
 

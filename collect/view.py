@@ -17,8 +17,8 @@ import tyro
 
 from collect import keys
 from collect.dataset import open_dataset
-from collect.errors import DatasetError
-from collect.location import is_url
+from collect.keys import DatasetError
+from collect.store import is_url
 from collect.parsing import parse
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode

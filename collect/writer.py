@@ -1,5 +1,5 @@
-"""Writing the zarr v3 trajectory store, at a local path or a URL: creation, removal and the
-crash-safe episode writer (opening and checking a store is `collect.layout`).
+"""`StoreWriter`: the crash-safe episode writer of a zarr v3 trajectory store, at a local path or a URL.
+Opening, checking, creating and removing a store are `collect.store`; the rules below hold for all.
 
 Commit protocol (one or a few episodes at a time; the collecting parent is the only writer):
   1. grow every `data/*` array and every per-episode `meta/*` array and write the episodes into them;
@@ -13,7 +13,7 @@ commit. A new store is built in a hidden sibling directory and renamed into plac
 creation leaves nothing at the path. (Atomic renames protect against killed processes; zarr does not
 fsync, so a power loss may still lose recently written files.)
 
-At a URL (`collect.location`: s3://, gs://, memory://, file://) there is no rename of a directory and
+At a URL (see `collect.store`: s3://, gs://, memory://, file://) there is no rename of a directory and
 no flock, so:
 - There is no writer lock: one writer at a time per URL is the user's responsibility (two writers
   appending to one store corrupt it). Readers need no lock.
@@ -30,164 +30,24 @@ no flock, so:
 
 from __future__ import annotations
 
-import asyncio
-import fcntl
 import json
 import logging
 import os
-import shutil
-import uuid
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 import zarr
-from zarr.core.sync import sync as zarr_sync
-from zarr.storage import MemoryStore
 
 from collect import keys
-from collect.episode import RECORDED_KEYS, EpisodeRecord
-from collect.errors import DatasetError
-from collect.layout import ROOT_METADATA, array_names, check_episode_ends, open_arrays, open_group, read_committed
-from collect.location import as_location, is_url, url_fs
+from collect.keys import DatasetError
+from collect.record import RECORDED_KEYS, EpisodeRecord
+from collect.store import (
+    as_location, check_episode_ends, create_store, create_track_fact_arrays, for_each_array, is_url, lock_store,
+    open_arrays, open_group, read_committed,
+)
 
 log = logging.getLogger(__name__)
-
-
-# --- creating and removing ---------------------------------------------------------------------
-def _lock(path: Path) -> int:
-    """An exclusive lock on the store directory itself (no lock file to confuse zarr), released
-    by the kernel however the process ends."""
-    fd = os.open(path, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        raise DatasetError(f"{path}: another process is writing this dataset") from None
-    return fd
-
-
-def _sibling(path: Path, tag: str) -> Path:
-    return path.parent / f".{path.name}.{tag}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
-
-
-def is_vacant(path: str | Path) -> bool:
-    """Nothing a writer must keep is at `path`: nothing at all, an empty directory, or at a URL the
-    remains of a killed creation or removal (see the module docstring)."""
-    path = as_location(path)
-    if is_url(path):
-        return _url_state(path) in ("missing", "remains")
-    return not path.exists() or (path.is_dir() and not any(path.iterdir()))
-
-
-def _url_state(url: str) -> str:
-    """What is at `url`: "store" (a root zarr.json), "missing" (nothing, or an empty directory),
-    "remains" (objects of this layout but no root zarr.json) or "other"."""
-    fs, root = url_fs(url)
-    if fs.isfile(f"{root}/{ROOT_METADATA}"):
-        return "store"
-    if not fs.exists(root):
-        return "missing"
-    if not fs.isdir(root):
-        return "other"
-    found = [name.removeprefix(f"{root}/") for name in fs.find(root)]
-    if not found:
-        return "missing"
-    return "remains" if all(_in_layout(key) for key in found) else "other"
-
-
-def _in_layout(key: str) -> bool:
-    """Whether a store key is a group, array or chunk object of this layout (the root zarr.json aside)."""
-    if key in (f"{keys.DATA_GROUP}/{ROOT_METADATA}", f"{keys.META_GROUP}/{ROOT_METADATA}"):
-        return True
-    return any(key == f"{name}/{ROOT_METADATA}" or key.startswith(f"{name}/c/") for name in array_names())
-
-
-def remove_dataset(path: str | Path) -> None:
-    """Delete the dataset at `path` (for --overwrite): renamed aside first, so a kill midway leaves
-    either the old dataset or nothing at the path (at a URL, see the module docstring). Refuses
-    anything that is not a zarr store."""
-    path = as_location(path)
-    if is_url(path):
-        _remove_url(path)
-        return
-    if not path.exists():
-        return
-    if path.is_dir() and not any(path.iterdir()):
-        path.rmdir()
-        return
-    if not (path.is_dir() and (path / "zarr.json").is_file()):
-        raise DatasetError(f"{path}: exists and is not a zarr store; refusing to overwrite it")
-    fd = _lock(path)
-    try:
-        trash = _sibling(path, "trash")
-        path.rename(trash)
-    finally:
-        os.close(fd)
-    shutil.rmtree(trash, ignore_errors=True)
-
-
-def _remove_url(url: str) -> None:
-    state = _url_state(url)
-    if state == "missing":
-        return
-    if state == "other":
-        raise DatasetError(f"{url}: exists and is not a zarr store; refusing to overwrite it")
-    fs, root = url_fs(url)
-    if state == "store":
-        fs.rm_file(f"{root}/{ROOT_METADATA}")  # first: a kill midway then leaves remains, not a broken dataset
-    fs.rm(root, recursive=True)
-
-
-def _build_layout(group: zarr.Group, attrs: dict) -> None:
-    """Every group and empty array of the layout in `group`, then its root `attrs`."""
-    data, meta = group.create_group(keys.DATA_GROUP), group.create_group(keys.META_GROUP)
-    for key, (tail, dtype) in keys.DATA_SPECS.items():
-        data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
-    for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
-        meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
-    _create_track_fact_arrays(meta, keys.TRACK_FACT_SPECS, 0)
-    group.attrs.update(attrs)
-
-
-def _create_track_fact_arrays(meta: zarr.Group, names, length: int) -> dict[str, zarr.Array]:
-    """The per-episode track fact arrays `names`, `length` long and reading TRACK_FACT_UNKNOWN until
-    written (a store written before they existed gets them with its episodes unknown)."""
-    return {
-        f"{keys.META_GROUP}/{key}": meta.create_array(
-            key, shape=(length,), dtype=keys.TRACK_FACT_SPECS[key], chunks=(keys.CHUNK_EPISODES,),
-            fill_value=keys.TRACK_FACT_UNKNOWN[key],
-        )
-        for key in names
-    }
-
-
-def _layout_objects(attrs: dict) -> dict[str, bytes]:
-    """The empty store's objects (metadata files by their keys), built in memory: a quarter of the
-    time zarr takes to create the same arrays on disk, one file at a time."""
-    objects = {}
-    _build_layout(zarr.open_group(MemoryStore(objects), mode="w-", zarr_format=3), attrs)
-    return {key: buf.to_bytes() for key, buf in objects.items()}
-
-
-def _create_at_url(url: str, attrs: dict) -> None:
-    """The empty store copied to `url` with the root zarr.json written last."""
-    objects = _layout_objects(attrs)
-    fs, root = url_fs(url)
-    if fs.exists(root) and fs.find(root):
-        log.info("%s: deleting what a killed creation or removal left", url)
-        fs.rm(root, recursive=True)
-    top = objects.pop(ROOT_METADATA)
-    fs.pipe({f"{root}/{key}": value for key, value in objects.items()})
-    fs.pipe_file(f"{root}/{ROOT_METADATA}", top)
-
-
-def _write_objects(directory: Path, objects: dict[str, bytes]) -> None:
-    """Write store objects as files under `directory` (a fresh one, renamed into place afterwards)."""
-    for key, value in objects.items():
-        target = directory / key
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_bytes(value)
 
 
 class StoreWriter:
@@ -206,36 +66,8 @@ class StoreWriter:
     # --- opening ---------------------------------------------------------------------------------
     @classmethod
     def create(cls, path: str | Path, attrs: dict) -> StoreWriter:
-        """A new empty store at `path` (which must be vacant, see `is_vacant`) with root `attrs`
-        (format, schema and commit are filled in)."""
-        path = as_location(path)
-        if not is_vacant(path):
-            raise DatasetError(f"{path}: exists and is not empty; refusing to create a dataset there")
-        full = {
-            "format": keys.FORMAT,
-            "schema_version": keys.SCHEMA_VERSION,
-            "alignment": keys.ALIGNMENT,
-            **attrs,
-            "commit": {"num_episodes": 0, "num_frames": 0},
-        }
-        if is_url(path):
-            _create_at_url(path, full)
-            return cls.open(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        for tag in ("creating", "trash"):  # left by a kill while creating or overwriting
-            for stale in path.parent.glob(f".{path.name}.{tag}-*"):
-                shutil.rmtree(stale, ignore_errors=True)
-        tmp = _sibling(path, "creating")
-        try:
-            tmp.mkdir()
-            _write_objects(tmp, _layout_objects(full))
-            os.replace(tmp, path)  # replaces an empty directory at path, too
-        except BaseException as err:
-            shutil.rmtree(tmp, ignore_errors=True)
-            if isinstance(err, OSError) and not is_vacant(path):
-                raise DatasetError(f"{path}: another process created a dataset here meanwhile; "
-                                   "run the command again to resume or check it") from None
-            raise
+        """A new empty store at `path` (see `collect.store.create_store`), open for appending."""
+        create_store(path, attrs)
         return cls.open(path)
 
     @classmethod
@@ -246,7 +78,7 @@ class StoreWriter:
         fd = None
         if not is_url(path):
             open_group(path, mode="r")  # a missing or foreign path is reported before locking it
-            fd = _lock(path)
+            fd = lock_store(path)
         try:
             group, attrs = open_group(path, mode="r+")
             writer = cls(path, group, attrs, fd)
@@ -315,7 +147,7 @@ class StoreWriter:
         missing = [key for key in keys.TRACK_FACT_SPECS if f"{keys.META_GROUP}/{key}" not in self._arrays]
         if not missing:
             return
-        self._arrays.update(_create_track_fact_arrays(self._group[keys.META_GROUP], missing, self.num_episodes))
+        self._arrays.update(create_track_fact_arrays(self._group[keys.META_GROUP], missing, self.num_episodes))
         listed = self._attrs.get("keys", {})
         if isinstance(listed, dict) and keys.META_GROUP in listed:
             meta = [*listed[keys.META_GROUP], *(k for k in missing if k not in listed[keys.META_GROUP])]
@@ -355,29 +187,26 @@ class StoreWriter:
         return values
 
     def _write_all(self, writes: dict[str, tuple[int, np.ndarray]]) -> None:
-        """Write values at start in each named array, all arrays in one round trip to zarr's event loop
-        (zarr's overhead per call, not I/O, dominates small appends). An array too short first grows
-        by a whole block of chunks, so most appends rewrite no array metadata; `close` trims."""
-        arrays = {name: self._arrays[name] for name in writes}
+        """Write values at start in each named array, the arrays concurrently (`for_each_array`: zarr's
+        overhead per call, not I/O, dominates small appends). An array too short first grows by a whole
+        block of chunks, so most appends rewrite no array metadata; `close` trims."""
         grow = {}
         for name, (start, v) in writes.items():
-            end, length = start + len(v), arrays[name].shape[0]
+            end, length = start + len(v), self._arrays[name].shape[0]
             if end > length:
                 block = keys.GROW_FRAMES if name.startswith(keys.DATA_GROUP + "/") else keys.GROW_EPISODES
                 grow[name] = (-(-end // block) * block, *v.shape[1:])
 
-        async def grow_and_write(arr, shape, start: int, v: np.ndarray) -> None:
-            if shape is not None:
-                await arr.resize(shape)  # in place: updates arr's metadata
-            await arr.setitem(slice(start, start + len(v)), v)
+        def grow_and_write(item: tuple[str, tuple[int, np.ndarray]]) -> None:
+            name, (start, v) = item
+            arr = self._arrays[name]
+            if name in grow:
+                arr.resize(grow[name])  # in place: updates arr's metadata
+            arr[start:start + len(v)] = v
 
-        async def write_all() -> None:
-            await asyncio.gather(*(
-                grow_and_write(arrays[name].async_array, grow.get(name), start, v)
-                for name, (start, v) in writes.items()
-            ))
-
-        zarr_sync(write_all())
+        for error in for_each_array(grow_and_write, list(writes.items())):
+            if error is not None:
+                raise error
 
     def trim(self) -> None:
         """Cut every array to the committed length (what plain zarr readers then see)."""

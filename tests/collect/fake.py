@@ -3,8 +3,8 @@
 import numpy as np
 
 from collect import keys
-from collect.episode import EpisodeRecord
-from collect.plan import EpisodeTask
+from collect.config import EpisodeTask
+from collect.record import EpisodeRecord
 
 
 def fake_record(task: EpisodeTask) -> EpisodeRecord:

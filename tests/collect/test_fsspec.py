@@ -7,8 +7,8 @@ import zarr
 from fsspec.implementations.memory import MemoryFileSystem
 
 from collect import DatasetError, open_dataset, run
-from collect.location import url_fs
-from collect.store import StoreWriter
+from collect.store import url_fs
+from collect.writer import StoreWriter
 from tests.collect.conftest import assert_same_arrays, fail_commit_record, fake_config, make_fake
 from tests.collect.fake import fake_record
 from tests.collect.test_runner_failures import failing_third

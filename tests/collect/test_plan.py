@@ -3,7 +3,7 @@
 import pytest
 
 from collect import DatasetError
-from collect.plan import episode_seed, new_run, plan_episodes, reconcile
+from collect.config import episode_seed, new_run, plan_episodes, reconcile
 from tests.collect.conftest import fake_config
 
 

@@ -6,8 +6,8 @@ import sys
 import pytest
 
 from collect import CollectConfig, open_dataset, run
-from collect.errors import DatasetError
-from collect.plan import EpisodeTask
+from collect.config import EpisodeTask
+from collect.keys import DatasetError
 from tests.collect.conftest import assert_same_arrays
 from tests.collect.fake import fake_record
 

@@ -3,7 +3,7 @@
 import pytest
 
 from collect import open_dataset, run
-from collect.plan import EpisodeTask
+from collect.config import EpisodeTask
 from tests.collect.conftest import assert_same_arrays, fake_config
 from tests.collect.fake import fake_record
 

@@ -9,7 +9,7 @@ import pytest
 import zarr
 
 from collect import DatasetError, keys, open_dataset
-from collect.store import StoreWriter
+from collect.writer import StoreWriter
 from tests.collect.conftest import assert_same_arrays, fail_commit_record, fake_config, make_fake
 
 
@@ -170,7 +170,7 @@ def test_stale_zarr_temp_files_are_dropped_on_resume(fake_dataset):
 
 def test_writer_refuses_out_of_order_and_malformed_episodes(fake_dataset):
     from tests.collect.fake import fake_record
-    from collect.plan import plan_episodes
+    from collect.config import plan_episodes
 
     with StoreWriter.open(fake_dataset) as writer:
         tasks = plan_episodes([{"config": {**fake_config(fake_dataset, episodes=5).dataset_config()}}])

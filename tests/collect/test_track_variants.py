@@ -10,9 +10,8 @@ import pytest
 
 from collect import DatasetError, keys, open_dataset, run
 from collect.cli import main as collect_main
-from collect.config import CollectConfig
-from collect.plan import plan_episodes
-from collect.summary import format_summary, summarize
+from collect.config import CollectConfig, plan_episodes
+from collect.inspect import format_summary, summarize
 from robot import FamilyConfig, Track, make_track
 from tests.collect.conftest import assert_same_arrays, make_fake
 
