@@ -17,6 +17,7 @@ from gymnasium import spaces
 
 from envs.track_index import TrackIndex
 from robot import SEEDED_TRACK_NAMES, ControllerConfig, FamilyConfig, LineFollower, SimConfig, Simulator, Track, resolve_track
+from robot.laps import LapCounter, LostLine
 from robot.tracks import check_track_spec
 
 OBS_KEYS = ("image", "line_sensors", "wheel_velocity")
@@ -35,10 +36,6 @@ START_YAW_NOISE_RAD = 0.1
 START_END_MARGIN_M = 0.3
 RENDER_WIDTH, RENDER_HEIGHT = 320, 240  # the tiny renderer costs ~0.4 us a pixel with the 2 mm floor
 RENDER_EXTENT_M = 1.2
-# A step of the main line's nearest point longer than this (the car moves < 1 cm a step) is a jump to
-# another strand of the line (a self-crossing line): progress is then measured near the last point.
-MAIN_JUMP_M = 0.05
-MAIN_SEARCH_M = 0.3
 # Distinct tracks (name, seed) kept per env: each costs a raster and an index (~0.3 s) to build.
 TRACK_CACHE_SIZE = 8
 
@@ -53,8 +50,7 @@ class _TrackEntry:
     index: TrackIndex
     periods_m: tuple[float, ...]  # per line: its length if closed (progress wraps), 0 if open
     arena_m: tuple[float, float, float, float]  # x_min, y_min, x_max, y_max of the painted floor
-    main_vertices_m: np.ndarray  # (K, 2) main line, zero-length segments dropped
-    main_cum_m: np.ndarray  # (K,) arc length at each vertex
+    laps: LapCounter  # the main line's geometry, and the lap progress of the episode on this track
 
 
 def _check_track(track: Any) -> str | Path:
@@ -82,25 +78,6 @@ def _check_track_seed(seed: Any) -> int | None:
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"track_seed must be None or an int >= 0, got {seed!r}")
     return int(seed)
-
-
-def _main_s_near(entry: _TrackEntry, x: float, y: float, s_m: float) -> float:
-    """Arc length of the point of the main line nearest (x, y) within MAIN_SEARCH_M of arc length `s_m`."""
-    v, cum = entry.main_vertices_m, entry.main_cum_m  # (K, 2), (K,)
-    total = cum[-1]
-    closed = entry.periods_m[entry.index.main_index] > 0
-    rel_s = cum[:-1] - s_m  # (K-1,) segment starts relative to s_m
-    if closed:
-        rel_s = (rel_s + total / 2) % total - total / 2
-    seg = np.flatnonzero(np.abs(rel_s) <= MAIN_SEARCH_M + np.diff(cum))
-    if not len(seg):
-        return s_m
-    a, d = v[seg], v[seg + 1] - v[seg]  # (P, 2)
-    rel = np.array((x, y)) - a
-    u = np.clip(np.einsum("ij,ij->i", rel, d) / np.einsum("ij,ij->i", d, d), 0.0, 1.0)
-    dist2 = np.einsum("ij,ij->i", rel - u[:, None] * d, rel - u[:, None] * d)
-    i = int(np.argmin(dist2))
-    return float(cum[seg[i]] + u[i] * (cum[seg[i] + 1] - cum[seg[i]]))
 
 
 class LineTracerEnv(gym.Env):
@@ -262,10 +239,7 @@ class LineTracerEnv(gym.Env):
             "line_sensors": spaces.Box(0, 1, shape=(len(sim_config.line_sensors.points_car()),), dtype=np.uint8),
             "wheel_velocity": spaces.Box(-self._max_wheel, self._max_wheel, shape=(2,), dtype=np.float32),
         })
-        # The line is in sight unless camera and sensors read all zeros; comparing bytes costs a tenth
-        # of ndarray.any() on arrays this small.
-        self._blank_image = bytes(cam.rows * cam.cols)
-        self._blank_sensors = bytes(self.observation_space["line_sensors"].shape[0])
+        self._lost = LostLine((cam.rows, cam.cols), self.observation_space["line_sensors"].shape[0])
         self.sim: Simulator | None = None  # built at the first reset, once the track is known
         self.track: Track | None = None
         self._entry: _TrackEntry | None = None
@@ -280,10 +254,6 @@ class LineTracerEnv(gym.Env):
             self._tracks.move_to_end(key)
             return entry
         track = resolve_track(spec, seed or 0, family=self.family)
-        main = track.line(track.main_line)
-        v = main.vertices_m  # (K, 2)
-        keep = np.r_[True, np.linalg.norm(np.diff(v, axis=0), axis=1) > 1e-12]
-        v = v[keep]
         entry = _TrackEntry(
             track=track,
             seed=seed if seeded else -1,
@@ -291,8 +261,7 @@ class LineTracerEnv(gym.Env):
             index=TrackIndex(track),
             periods_m=tuple(ln.length_m if ln.closed else 0.0 for ln in track.lines),
             arena_m=track.bounds_m(),
-            main_vertices_m=v,
-            main_cum_m=np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(v, axis=0), axis=1))],
+            laps=LapCounter(track.line(track.main_line)),
         )
         self._tracks[key] = entry
         if len(self._tracks) > TRACK_CACHE_SIZE:
@@ -304,7 +273,7 @@ class LineTracerEnv(gym.Env):
         if start == "default":
             return None
         if start == "random":
-            v, cum = entry.main_vertices_m, entry.main_cum_m
+            v, cum = entry.laps.vertices_m, entry.laps.cum_m  # (K, 2), (K,)
             main = entry.track.line(entry.track.main_line)
             s_max = cum[-1] if main.closed else max(cum[-1] - START_END_MARGIN_M, 0.0)
             s = self.np_random.uniform(0.0, s_max)
@@ -347,9 +316,9 @@ class LineTracerEnv(gym.Env):
         self._entry, self.track = entry, entry.track
         o = self.sim.observe()
         x, y, _ = o.pose.tolist()
-        self._line, self._s_m, cross_m, self._main_s_m = entry.index.locate(x, y)
-        self._lap_progress_m = 0.0
-        self._lost_steps = 0
+        self._line, self._s_m, cross_m, main_s_m = entry.index.locate(x, y)
+        entry.laps.reset(main_s_m)
+        self._lost.reset()
         self._frame_due_s = time.perf_counter()
         info = self._get_info(o, x, y, cross_m, 0.0, 0.0, 0.0, np.zeros(2, dtype=np.float32))
         if self.render_mode == "human":
@@ -380,24 +349,9 @@ class LineTracerEnv(gym.Env):
             period = entry.periods_m[line]
             if period:  # closed line: the short way round across the seam
                 progress_m = (progress_m + period / 2) % period - period / 2
-        main_step_m = main_s_m - self._main_s_m
-        period = entry.periods_m[entry.index.main_index]
-        if period:
-            main_step_m = (main_step_m + period / 2) % period - period / 2
-        if abs(main_step_m) > MAIN_JUMP_M:
-            # The nearest point jumped to another strand (a crossing): stay on the strand driven.
-            main_s_m = _main_s_near(entry, x, y, self._main_s_m)
-            main_step_m = main_s_m - self._main_s_m
-            if period:
-                main_step_m = (main_step_m + period / 2) % period - period / 2
-        self._line, self._s_m, self._main_s_m = line, s_m, main_s_m
-        self._lap_progress_m += main_step_m
-
-        if o.image.tobytes() != self._blank_image or o.line_sensors.tobytes() != self._blank_sensors:
-            self._lost_steps = 0
-        else:
-            self._lost_steps += 1
-        lost_s = self._lost_steps * self._dt_s
+        entry.laps.update(x, y, main_s_m)
+        self._line, self._s_m = line, s_m
+        lost_s = self._lost.update(o.image, o.line_sensors) * self._dt_s
         x_min, y_min, x_max, y_max = entry.arena_m
         terminated = lost_s > self.lost_line_timeout_s + 1e-9 or not (x_min < x < x_max and y_min < y < y_max)
 
@@ -419,16 +373,14 @@ class LineTracerEnv(gym.Env):
                   reward_cross_track: float, command: np.ndarray) -> dict[str, Any]:
         entry = self._entry
         track = entry.track
-        main_period = entry.periods_m[entry.index.main_index]
-        laps = int(self._lap_progress_m // main_period) if main_period and self._lap_progress_m > 0 else 0
         junction = track.junction_at((x, y)) if track.junctions else ""
         return {
             "pose": o.pose,
             "sim_time_s": o.time_s,
             "cross_track_m": cross_m,
             "progress_m": progress_m,
-            "lap_progress_m": self._lap_progress_m,
-            "laps": laps,
+            "lap_progress_m": entry.laps.progress_m,
+            "laps": entry.laps.laps,
             "track": track.name,
             "track_seed": entry.seed,
             "line": entry.line_names[self._line],
