@@ -10,6 +10,7 @@ and a non-zero exit status; nothing already written is touched.
 from __future__ import annotations
 
 import logging
+import shlex
 import sys
 from collections.abc import Sequence
 
@@ -24,15 +25,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format=f"{PROG}: %(message)s")
     from collect.inspect import format_summary
     from collect.keys import DatasetError
-    from collect.runner import run
+    from collect.runner import CollectInterrupted, run
 
     try:
         summary = run(cfg)
     except (DatasetError, OSError) as err:  # a bad path, a corrupt store, a full disk: not our bug
         print(f"{PROG}: error: {err}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"{PROG}: interrupted; committed episodes are kept, run the same command to resume", file=sys.stderr)
+    except KeyboardInterrupt as err:  # Ctrl-C: what is committed stays; 130 = 128 + SIGINT
+        done = f"{err}" if isinstance(err, CollectInterrupted) else "committed episodes are kept"
+        again = shlex.join([PROG, *(sys.argv[1:] if argv is None else argv)])
+        print(f"{PROG}: interrupted: {done}; run the same command to resume: {again}", file=sys.stderr)
         return 130
     now = summary["recorded_now"]
     rate = now["frames"] / now["seconds"] if now["seconds"] > 0 else 0.0

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -122,6 +124,15 @@ def warm_up(tasks: list[EpisodeTask]) -> None:
             env.reset(seed=0)
         except Exception as err:
             log.debug("warm-up of %s failed (%s); its first episode will build it", task.variant, err)
+
+
+def start_worker(warm_up: Callable[[list[EpisodeTask]], None] | None, tasks: list[EpisodeTask]) -> None:
+    """What a spawned recording worker runs as it starts: it ignores Ctrl-C (SIGINT, which a terminal
+    sends to every process of the command), which is the writer's to handle (it commits what it has,
+    then ends the workers), and runs `warm_up(tasks)` where given."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if warm_up is not None:
+        warm_up(tasks)
 
 
 def close_envs() -> None:

@@ -6,14 +6,21 @@ holding back episodes that finish before an earlier one, and committing together
 ready together (zarr's cost per write, not per byte, dominates). So even one worker helps: recording
 and writing overlap. `workers=0` records in this process. Either way the arrays are the same: an
 episode depends only on its task.
+
+Ctrl-C (SIGINT) is the writer's: the workers ignore it, a commit under way finishes first, the episodes
+already received are committed, the workers are ended, and `run` raises `CollectInterrupted` saying how
+many episodes the dataset holds; the same config resumes from there.
 """
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import multiprocessing
 import os
+import signal
+import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -26,7 +33,7 @@ from collect.config import CollectConfig, EpisodeTask, new_run, plan_episodes, p
 from collect.dataset import open_dataset
 from collect.inspect import summarize
 from collect.keys import DatasetError
-from collect.record import EpisodeRecord
+from collect.record import EpisodeRecord, start_worker
 from collect.store import as_location, is_vacant, remove_dataset
 from collect.writer import StoreWriter
 
@@ -39,6 +46,43 @@ COMMIT_FRAMES = 16384
 `CollectConfig.commit_interval_s` has passed since the last commit. A commit's CPU cost is mostly zarr's
 work per array and chunk (~40 ms for the 23 arrays measured before the six track facts, plus ~6 ms per
 1000 frames), and the writer shares the cores with the workers: fewer, larger commits leave them more."""
+
+
+# Fault hooks for the tests of tests/collect/test_cli.py, read after every commit: with one set to N, the
+# writer, right after its Nth commit, dies as under SIGKILL (no cleanup, no final commit; exit status
+# 137 = 128 + SIGKILL), or is interrupted as by Ctrl-C (KeyboardInterrupt; the command exits 130).
+KILL_AFTER_COMMITS = "LINETRACER_FAULT_AFTER_COMMITS"
+INTERRUPT_AFTER_COMMITS = "LINETRACER_INTERRUPT_AFTER_COMMITS"
+
+
+class CollectInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped `run` after the writer committed what it had: `committed` of the `planned` episodes
+    are in the dataset at `path`, and running the same config again records the rest."""
+
+    def __init__(self, path, committed: int, planned: int) -> None:
+        super().__init__(f"{committed} of {planned} episodes committed to {path}")
+        self.path, self.committed, self.planned = path, committed, planned
+
+
+@contextlib.contextmanager
+def interrupts_held():
+    """Ctrl-C held back until the block is done, then raised. A commit is many zarr writes made on other
+    threads (`collect.store.for_each_array`, zarr's event loop), which go on after the main thread is
+    interrupted: the writer cutting its arrays back meanwhile (as closing it does), or after the commit
+    record has landed, would break the store. Outside the main thread, or under a SIGINT handler of the
+    caller's own, the block runs as it is."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+    held = []
+    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if held:
+        raise KeyboardInterrupt
 
 
 def initial_vocab() -> dict[str, list[str]]:
@@ -83,11 +127,12 @@ def open_or_create(cfg: CollectConfig) -> StoreWriter:
 def start_pool(workers: int, warm_up: Callable[[list[EpisodeTask]], None] | None,
                tasks: list[EpisodeTask]) -> ProcessPoolExecutor:
     """`workers` spawned processes (PyBullet and fork do not mix), started now rather than at the first
-    episode; each runs `warm_up` on one task per (run, variant) of `tasks` as it starts."""
+    episode; each ignores Ctrl-C and runs `warm_up` on one task per (run, variant) of `tasks` as it
+    starts (`collect.record.start_worker`)."""
     firsts = list({(t.run, t.variant): t for t in reversed(tasks)}.values())[::-1]
-    init = {"initializer": warm_up, "initargs": (firsts,)} if warm_up else {}
     # An executor, not a Pool: a worker that dies raises BrokenProcessPool instead of hanging.
-    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), **init)
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=start_worker, initargs=(warm_up, firsts))
     for _ in range(workers):  # the executor spawns a process per submit while none is idle
         pool.submit(int)
     return pool
@@ -156,6 +201,7 @@ def run(cfg: CollectConfig, recorder: Recorder | None = None) -> dict:
 def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[EpisodeTask]], None] | None) -> dict:
     t0 = time.perf_counter()
     pool = None
+    before = set(multiprocessing.active_children())
     if cfg.backend == "process" and cfg.workers > 0 and (cfg.overwrite or is_vacant(as_location(cfg.out))):
         # A new store will record every episode of cfg: spawn the workers first, so they start (imports,
         # envs) while the store is created. (Elsewhere the store decides what is left, possibly nothing.)
@@ -163,58 +209,81 @@ def _record(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[Epis
         pool = start_pool(min(cfg.workers, len(tasks)), warm_up, tasks)
     try:
         return _record_into_store(cfg, recorder, warm_up, pool, t0)
+    except KeyboardInterrupt:
+        _end_workers(before)
+        raise
     finally:
         if pool is not None:
             pool.shutdown(wait=False, cancel_futures=True)  # the workers exit while the summary is made
 
 
+def _end_workers(before: set) -> None:
+    """End the recording workers now, mid-episode (after Ctrl-C: the command stops, and what they were
+    recording is lost anyway), leaving no process behind. They are this process's children that were not
+    running `before` (ProcessPoolExecutor names its processes nowhere public), so a child that another
+    thread of the caller started meanwhile would be ended too."""
+    workers = [p for p in multiprocessing.active_children() if p not in before]
+    for proc in workers:
+        proc.terminate()
+    for proc in workers:
+        proc.join()
+
+
 def _record_into_store(cfg: CollectConfig, recorder: Recorder, warm_up: Callable[[list[EpisodeTask]], None] | None,
                        pool: ProcessPoolExecutor | None, t0: float) -> dict:
     frames, commits, first = 0, 0, None
-    with open_or_create(cfg) as writer:
-        runs = writer.attrs["runs"]
-        todo = plan_episodes(runs)[writer.num_episodes:]
-        if not todo:
-            log.info("%s: complete (%d episodes); nothing to do", writer.path, writer.num_episodes)
-        elif writer.num_episodes:
-            log.info("%s: %d of %d episodes already committed; recording the other %d",
-                     writer.path, writer.num_episodes, planned(runs), len(todo))
-        bar = tqdm(total=planned(runs), initial=writer.num_episodes, unit="episode", desc="collect",
-                   disable=not cfg.progress or not todo, dynamic_ncols=True)
-        pending: list[EpisodeRecord] = []
-        last_commit = time.perf_counter()
-
-        def commit() -> None:
-            nonlocal commits, last_commit
-            records = pending[:]
-            pending.clear()  # a failing append is not retried by the flush below
-            writer.append(records)
-            commits += 1
+    writer = open_or_create(cfg)
+    try:
+        with writer:
+            runs = writer.attrs["runs"]
+            todo = plan_episodes(runs)[writer.num_episodes:]
+            if not todo:
+                log.info("%s: complete (%d episodes); nothing to do", writer.path, writer.num_episodes)
+            elif writer.num_episodes:
+                log.info("%s: %d of %d episodes already committed; recording the other %d",
+                         writer.path, writer.num_episodes, planned(runs), len(todo))
+            bar = tqdm(total=planned(runs), initial=writer.num_episodes, unit="episode", desc="collect",
+                       disable=not cfg.progress or not todo, dynamic_ncols=True)
+            pending: list[EpisodeRecord] = []
             last_commit = time.perf_counter()
-            # Fault hook for the kill-and-resume test (tests/collect/test_cli.py): with
-            # LINETRACER_FAULT_AFTER_COMMITS=N set, the writer dies right after its Nth commit, as a SIGKILL
-            # would (no cleanup, no final commit; exit status 137 = 128 + SIGKILL).
-            if os.environ.get("LINETRACER_FAULT_AFTER_COMMITS") == str(commits):
-                os._exit(137)
 
-        with bar:
-            try:
-                batches = record_batches(todo, cfg.workers, recorder, cfg.backend, cfg.ray_address, warm_up, pool)
-                for batch in _checked(batches, todo):
-                    pending.extend(batch)
-                    frames += sum(len(r) for r in batch)
-                    if first is None:  # what setup (spawning, building tracks) cost, for the benchmark
-                        first = (time.perf_counter() - t0, frames)
-                    # A commit costs tens of ms of the writer's CPU whatever its size: gather episodes
-                    # into commits of COMMIT_FRAMES or commit_interval_s, whichever comes first.
-                    if (sum(len(r) for r in pending) >= COMMIT_FRAMES
-                            or time.perf_counter() - last_commit >= cfg.commit_interval_s):
+            def commit() -> None:
+                nonlocal commits, last_commit
+                records = pending[:]
+                pending.clear()  # a failing append is not retried by the flush below
+                with interrupts_held():
+                    writer.append(records)
+                commits += 1
+                last_commit = time.perf_counter()
+                if os.environ.get(KILL_AFTER_COMMITS) == str(commits):
+                    os._exit(137)
+                if os.environ.get(INTERRUPT_AFTER_COMMITS) == str(commits):
+                    raise KeyboardInterrupt
+
+            with bar:
+                try:
+                    # Closed on the way out, not when collected: its finally stops the recording.
+                    with contextlib.closing(record_batches(todo, cfg.workers, recorder, cfg.backend,
+                                                           cfg.ray_address, warm_up, pool)) as batches:
+                        for batch in _checked(batches, todo):
+                            pending.extend(batch)
+                            frames += sum(len(r) for r in batch)
+                            if first is None:  # what setup (spawning, building tracks) cost, for the benchmark
+                                first = (time.perf_counter() - t0, frames)
+                            # A commit costs tens of ms of the writer's CPU whatever its size: gather episodes
+                            # into commits of COMMIT_FRAMES or commit_interval_s, whichever comes first.
+                            if (sum(len(r) for r in pending) >= COMMIT_FRAMES
+                                    or time.perf_counter() - last_commit >= cfg.commit_interval_s):
+                                commit()
+                            bar.set_postfix(frames_per_s=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}", refresh=False)
+                            bar.update(len(batch))
+                finally:
+                    if pending:  # also when an episode failed: the ones recorded before it are kept
                         commit()
-                    bar.set_postfix(frames_per_s=f"{frames / max(time.perf_counter() - t0, 1e-9):.0f}", refresh=False)
-                    bar.update(len(batch))
-            finally:
-                if pending:  # also when an episode failed: the ones recorded before it are kept
-                    commit()
+    except KeyboardInterrupt as interrupt:  # after the flush above and the writer's close
+        if isinstance(interrupt, CollectInterrupted):
+            raise
+        raise CollectInterrupted(writer.path, writer.num_episodes, planned(writer.attrs["runs"])) from None
     return {
         "episodes": len(todo), "frames": frames, "commits": commits, "seconds": round(time.perf_counter() - t0, 3),
         "first_commit": {"seconds": round(first[0], 3), "frames": first[1]} if first else None,

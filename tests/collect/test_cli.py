@@ -5,10 +5,12 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from collect import CollectConfig, open_dataset, run
@@ -16,9 +18,12 @@ from collect.cli import main as collect_main
 from collect.inspect import main as inspect_main
 from tests.collect.conftest import assert_same_arrays, make_fake
 
-# The writer's fault hook (collect/runner.py): the collection dies, as under SIGKILL, after N commits.
+# The writer's fault hooks (collect/runner.py): after N commits the collection dies, as under SIGKILL,
+# or is interrupted, as by Ctrl-C.
 FAULT_ENV = "LINETRACER_FAULT_AFTER_COMMITS"
 FAULT_EXIT = 137
+INTERRUPT_ENV = "LINETRACER_INTERRUPT_AFTER_COMMITS"
+INTERRUPT_EXIT = 130
 REAL = dict(variants="base,junction,random", episodes=2, steps=150, seed=11, progress=False)
 
 
@@ -41,14 +46,19 @@ def reference(tmp_path_factory) -> Path:
     return path
 
 
-def _collect_until_fault(path: Path, workers: int, commits: int) -> subprocess.CompletedProcess:
+def _collect_until_fault(path: Path, workers: int, commits: int, hook: str = FAULT_ENV,
+                         at_exit: list | None = None) -> subprocess.CompletedProcess:
+    """The command with `hook` set to `commits`, in a session of its own; `at_exit` gets the processes
+    left in that session the moment the command has exited."""
     # stderr to a file, not a pipe: a worker the dead writer left behind would hold a pipe open.
     log = path.with_name(f"{path.name}.{commits}.{workers}.stderr")
     with log.open("w") as err:
         proc = subprocess.Popen(_collect_cmd(path, workers), stdout=subprocess.DEVNULL, stderr=err,
-                                start_new_session=True, env={**os.environ, FAULT_ENV: str(commits)})
+                                start_new_session=True, env={**os.environ, hook: str(commits)})
         try:
             proc.wait(timeout=120)
+            if at_exit is not None:
+                at_exit.extend(_in_session(proc.pid))
         finally:
             try:
                 os.killpg(proc.pid, signal.SIGKILL)  # that worker, so no process outlives the test
@@ -56,6 +66,35 @@ def _collect_until_fault(path: Path, workers: int, commits: int) -> subprocess.C
                 pass
             proc.wait()
     return subprocess.CompletedProcess(proc.args, proc.returncode, None, log.read_text())
+
+
+def _in_session(sid: int) -> list[tuple[psutil.Process, str]]:
+    """The live processes of session `sid` with their command lines (a zombie has exited: not counted,
+    as an init that does not reap may keep it listed)."""
+    found = []
+    for proc in psutil.process_iter():
+        try:
+            if os.getsid(proc.pid) == sid and proc.status() != psutil.STATUS_ZOMBIE:
+                found.append((proc, " ".join(proc.cmdline())))
+        except (psutil.Error, ProcessLookupError, PermissionError):
+            pass
+    return found
+
+
+def _gone_within(procs: list[psutil.Process], timeout_s: float) -> list[psutil.Process]:
+    """Those of `procs` still running (zombies aside) after waiting up to `timeout_s` for them."""
+    def running(proc: psutil.Process) -> bool:
+        try:
+            return proc.is_running() and proc.status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    deadline = time.monotonic() + timeout_s
+    while True:
+        alive = [p for p in procs if running(p)]
+        if not alive or time.monotonic() > deadline:
+            return alive
+        psutil.wait_procs(alive, timeout=0.1)
 
 
 def _variant_counts(path: Path) -> dict[str, int]:
@@ -85,6 +124,43 @@ def test_a_writer_killed_after_a_commit_resumes_to_the_uninterrupted_arrays(refe
     assert _variant_counts(path) == _variant_counts(reference) == {"base": 2, "junction": 2, "random": 2}
     assert_same_arrays(path, reference)
     assert open_dataset(path).fingerprint() == open_dataset(reference).fingerprint()
+
+
+def test_ctrl_c_exits_130_says_what_is_committed_ends_the_workers_and_the_same_command_resumes(reference, tmp_path):
+    path = tmp_path / "interrupted.zarr"
+    total = open_dataset(reference).num_episodes
+    left = []
+    # Two workers, at most 4 episodes in flight: the first commit holds at least one and not all six.
+    stopped = _collect_until_fault(path, workers=2, commits=1, hook=INTERRUPT_ENV, at_exit=left)
+    assert stopped.returncode == INTERRUPT_EXIT, stopped.stderr
+    committed = open_dataset(path).num_episodes
+    assert 1 <= committed < total
+    lines = _error_lines(stopped.stderr)
+    assert len(lines) == 1, stopped.stderr  # one line, no traceback from the writer or its workers
+    assert f"interrupted: {committed} of {total} episodes committed to {path}" in lines[0]
+    assert lines[0].endswith("run the same command to resume: linetracer-collect " + " ".join(_collect_cmd(path, 2)[3:]))
+    # The workers were ended before the command exited; only multiprocessing's resource tracker, which
+    # exits once it reads the end of its pipe from the gone parent, may still be on its way out.
+    assert [cmd for _, cmd in left if "resource_tracker" not in cmd] == []
+    assert _gone_within([p for p, _ in left], timeout_s=30) == []
+    done = subprocess.run(_collect_cmd(path, workers=2), capture_output=True, text=True, timeout=120,
+                          env={k: v for k, v in os.environ.items() if k != INTERRUPT_ENV})
+    assert done.returncode == 0, done.stderr
+    assert f"{committed} of {total} episodes already committed" in done.stderr
+    assert _variant_counts(path) == _variant_counts(reference) == {"base": 2, "junction": 2, "random": 2}
+    assert_same_arrays(path, reference)
+
+
+def test_ctrl_c_during_a_commit_is_raised_after_it():
+    from collect.runner import interrupts_held
+
+    steps = []
+    with pytest.raises(KeyboardInterrupt):
+        with interrupts_held():
+            os.kill(os.getpid(), signal.SIGINT)  # handled before kill returns: the signal is for this process
+            steps.append("rest of the commit")
+    assert steps == ["rest of the commit"]
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_same_seed_gives_identical_arrays_with_one_or_two_workers(reference, tmp_path):
