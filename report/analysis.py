@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from collect import keys
+from train.internals import step_internals
 from train.trainer import frames_to_tensor
 
 # Turning classes of claim 5, from the wheel command: (right - left) / mean speed.
@@ -37,25 +38,12 @@ class Trace:
     """(T, H, W): the prediction of frame k + 1 made at step k."""
 
 
-@torch.no_grad()
 def trace(model: torch.nn.Module, episode: dict[str, np.ndarray], steps: int | None = None) -> Trace:
-    frames = frames_to_tensor(episode[keys.IMAGE][None])[0]  # (T, 1, H, W)
-    actions = torch.from_numpy(np.ascontiguousarray(episode[keys.ACTION], dtype=np.float32))  # (T, A)
-    steps = len(frames) if steps is None else min(steps, len(frames))
-    state = model.init_state(1)
-    rows: dict[str, list] = {"mixed": [], "units": [], "unit_images": [], "attention": [], "predictions": []}
-    for k in range(steps):
-        prediction, state, internals = model.step(frames[k][None], actions[k][None], state, return_internals=True)
-        rows["mixed"].append([m[0].numpy() for m in internals.mixed])
-        rows["units"].append([u[0].numpy() for u in internals.unit_outputs])
-        rows["unit_images"].append([u[0].numpy() for u in internals.unit_images])
-        rows["attention"].append(np.stack([a[0].numpy() for a in internals.attention]))  # (L, N)
-        rows["predictions"].append(prediction[0, 0].numpy())
-    layers = len(rows["mixed"][0])
-    stack = {name: [np.stack([r[l] for r in rows[name]]) for l in range(layers)]
-             for name in ("mixed", "units", "unit_images")}
-    return Trace(stack["mixed"], stack["units"], stack["unit_images"], np.stack(rows["attention"]),
-                 np.stack(rows["predictions"]))
+    frames = frames_to_tensor(episode[keys.IMAGE][None])  # (1, T, 1, H, W)
+    actions = torch.from_numpy(np.ascontiguousarray(episode[keys.ACTION], dtype=np.float32))[None]  # (1, T, A)
+    stepped = step_internals(model, frames, actions, steps)
+    return Trace(stepped.mixed, stepped.unit_outputs, stepped.unit_images,
+                 np.stack(stepped.attention, axis=1), stepped.predictions[:, 0])  # attention (T, L, N)
 
 
 def relative_change(series: np.ndarray) -> float:

@@ -14,41 +14,25 @@ import numpy as np
 import torch
 
 from train.config import TrainConfig
+from train.internals import LAYER_KEYS, step_internals
 from viz.sink import open_recording, read_sidecar, sidecar_path
-from viz.training_view import TrainingLogger as _VizLogger
-from viz.training_view import training_blueprint
+from viz.training_view import TrainingView, training_blueprint
 
 APPLICATION_ID = "linetracer-train"
 
 
-@torch.no_grad()
 def sequence_internals(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> dict:
-    """Step one window (1, T, 1, H, W) through `model` and collect its internals as numpy.
-
-    predictions[t] predicts frames[t] (the step API's output at t - 1), as in the sequence API.
-    """
-    steps = frames.shape[1]
-    state = model.init_state(1)
-    predictions = [state_prediction(model, state, frames)]
-    per_layer: dict[str, list[list[np.ndarray]]] = {"attention": [], "unit_outputs": [], "unit_images": [], "mixed": []}
-    for t in range(steps):
-        prediction, state, internals = model.step(frames[:, t], actions[:, t], state, return_internals=True)
-        if t + 1 < steps:
-            predictions.append(prediction[0].cpu().numpy())
-        if internals is None or not internals.attention:
-            continue
-        for key in per_layer:
-            values = getattr(internals, key)
-            if not per_layer[key]:
-                per_layer[key] = [[] for _ in values]
-            for layer, value in enumerate(values):
-                per_layer[key][layer].append(value[0].cpu().numpy())
-    out = {"predictions": np.stack(predictions)}  # (T, 1, H, W)
-    if per_layer["attention"]:
+    """Step one window (1, T, 1, H, W) through `model` and collect its internals as numpy, lined up
+    with the frames: predictions[t] predicts frames[t] (the step API's output at t - 1), as in the
+    sequence API."""
+    stepped = step_internals(model, frames, actions)
+    first = state_prediction(model, model.init_state(1), frames)
+    out = {"predictions": np.concatenate([first[None], stepped.predictions[:-1]])}  # (T, 1, H, W)
+    if stepped.attention:
         # Internals of step t describe the state that predicts frame t + 1: shift by one so index t
         # lines up with frames[t]; t = 0 (the empty initial state) repeats the first entry.
-        for key, layers in per_layer.items():
-            out[key] = [np.stack([values[0]] + values[:-1]) for values in layers]  # (T, ...)
+        for key in LAYER_KEYS:
+            out[key] = [np.concatenate([m[:1], m[:-1]]) for m in getattr(stepped, key)]  # (T, ...)
         out["representation_change"] = [
             np.concatenate([[np.nan], np.abs(np.diff(m, axis=0)).mean(axis=tuple(range(1, m.ndim)))])
             for m in out["mixed"]
@@ -67,9 +51,9 @@ def state_prediction(model: torch.nn.Module, state, frames: torch.Tensor) -> np.
 class TrainingLogger:
     """Training's Rerun recording; a no-op with `--rerun none`."""
 
-    def __init__(self, sink, viz_logger: _VizLogger | None, layered: bool) -> None:
+    def __init__(self, sink, view: TrainingView | None, layered: bool) -> None:
         self.sink = sink
-        self.viz = viz_logger
+        self.viz = view
         self.layered = layered
 
     @classmethod
@@ -87,7 +71,7 @@ class TrainingLogger:
             path = run_dir / f"train.resume-{resumed_at}.rrd"
         sink = open_recording(APPLICATION_ID, cfg.rerun, path, training_blueprint(num_layers, num_units),
                               recording_id=recording_id)
-        return cls(sink, _VizLogger(sink.stream, num_layers, num_units), layered)
+        return cls(sink, TrainingView(sink.stream, num_layers, num_units), layered)
 
     def log_train(self, step: int, loss: float, layer_errors: list[float]) -> None:
         if self.viz is not None:

@@ -21,7 +21,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from viz import images, map_view, paths
-from viz.layout import representation_tensor_views, unit_colors
+from viz.blueprints import representation_tensor_views, unit_colors
 
 TENSOR_DIMS = ("unit", "channel", "height", "width")
 REPRESENTATION_RANGE = (-1.0, 1.0)  # ConvLSTM outputs o * tanh(c)

@@ -19,7 +19,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from viz import images, paths
-from viz.layout import representation_tensor_views, unit_colors
+from viz.blueprints import representation_tensor_views, unit_colors
 
 # ConvLSTM outputs o * tanh(c) lie in (-1, 1): a fixed range keeps a colour meaning the same value in
 # every frame and every logged sequence.
@@ -28,15 +28,15 @@ TENSOR_DIMS = ("unit", "channel", "height", "width")
 SPLITS = ("train", "validation")
 
 
-class TrainingLogger:
+class TrainingView:
     """Logs one training run to `stream` (None: logs nothing). Call `close` (or `flush`) at the end."""
 
     def __init__(self, stream: rr.RecordingStream | None, num_layers: int, num_units: int,
                  flush_every: int = 50) -> None:
         if num_layers < 1 or num_units < 1:
-            raise ValueError(f"TrainingLogger needs num_layers, num_units >= 1, got {num_layers}, {num_units}")
+            raise ValueError(f"TrainingView needs num_layers, num_units >= 1, got {num_layers}, {num_units}")
         if flush_every < 1:
-            raise ValueError(f"TrainingLogger.flush_every must be >= 1, got {flush_every}")
+            raise ValueError(f"TrainingView.flush_every must be >= 1, got {flush_every}")
         self.stream = stream
         self.num_layers = num_layers
         self.num_units = num_units

@@ -8,7 +8,7 @@ import rerun as rr
 
 from tests.viz.rrd import assert_verified, read_recording
 from viz import paths, sink
-from viz.training_view import TrainingLogger, training_blueprint
+from viz.training_view import TrainingView, training_blueprint
 
 
 @pytest.mark.parametrize(("text", "kind", "target"), [
@@ -37,7 +37,7 @@ def test_file_sink_writes_a_verified_file_with_the_version_beside_it(rrd_dir):
     path = rrd_dir / "run" / "train.rrd"  # the folder does not exist yet
     with sink.open_recording("linetracer-test", "file", path, training_blueprint(1, 2), name="unit test") as opened:
         assert opened.path == path
-        TrainingLogger(opened.stream, 1, 2).log_validation_loss(3, 0.5, [0.4])
+        TrainingView(opened.stream, 1, 2).log_validation_loss(3, 0.5, [0.4])
     assert_verified(path)
     info = json.loads((rrd_dir / "run" / "train.rrd.json").read_text())
     assert info["rerun_sdk_version"] == rr.__version__ == sink.RERUN_SDK_VERSION
@@ -64,7 +64,7 @@ def test_file_sink_needs_a_path():
 def test_none_sink_writes_nothing_and_loggers_accept_it(tmp_path):
     opened = sink.open_recording("linetracer-test", "none", tmp_path / "x.rrd")
     assert opened.stream is None and opened.path is None
-    logger = TrainingLogger(opened.stream, 1, 1)
+    logger = TrainingView(opened.stream, 1, 1)
     logger.log_train_loss(0, 1.0, [1.0])
     logger.close()
     opened.close()
@@ -98,7 +98,7 @@ def test_connect_streams_to_a_server_and_still_writes_the_file(rrd_dir, caplog):
 def test_verify_rejects_truncated_and_foreign_files(rrd_dir):
     good = rrd_dir / "good.rrd"
     with sink.open_recording("linetracer-test", "file", good) as opened:
-        TrainingLogger(opened.stream, 1, 1).log_validation_loss(0, 1.0)
+        TrainingView(opened.stream, 1, 1).log_validation_loss(0, 1.0)
     assert sink.verify_rrd(good)[0]
     (rrd_dir / "cut.rrd").write_bytes(good.read_bytes()[: good.stat().st_size // 2])
     (rrd_dir / "text.rrd").write_text("not a recording")
@@ -123,7 +123,7 @@ def test_spawn_starts_a_viewer_then_streams_to_its_port(rrd_dir, monkeypatch, ca
     monkeypatch.setattr(sink.rr, "spawn", fake_spawn)
     try:
         with sink.open_recording("linetracer-test", "spawn", rrd_dir / "spawned.rrd") as opened:
-            TrainingLogger(opened.stream, 1, 1).log_validation_loss(0, 1.0)
+            TrainingView(opened.stream, 1, 1).log_validation_loss(0, 1.0)
         assert _flush_warnings(caplog) == []  # it reached the stand-in's port: the flush completed
     finally:
         stand_in.disconnect()

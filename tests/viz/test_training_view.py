@@ -3,7 +3,7 @@ import pytest
 
 from tests.viz.rrd import assert_verified, assert_views_have_data, read_blueprint, read_recording
 from viz import paths, sink
-from viz.training_view import TrainingLogger, training_blueprint
+from viz.training_view import TrainingView, training_blueprint
 
 L, N, T = 3, 3, 6
 # (C_l, h_l, w_l) of the default MT-AFA-PredNet (model.ModelConfig: unit_channels (4, 8, 8), 8 x 12 frames
@@ -33,7 +33,7 @@ def training_file(tmp_path_factory):
     path = tmp_path_factory.mktemp("train") / "train.rrd"
     sequences = [_sequence(1), _sequence(2)]
     with sink.open_recording("linetracer-train", "file", path, training_blueprint(L, N)) as opened:
-        logger = TrainingLogger(opened.stream, L, N, flush_every=4)
+        logger = TrainingView(opened.stream, L, N, flush_every=4)
         for step in range(10):  # 10 is not a multiple of flush_every: close must send the rest
             logger.log_train_loss(step, 1.0 / (step + 1), [0.3, 0.2, 0.1])
         logger.log_validation_loss(9, 0.7, [0.5, 0.4, 0.3])
@@ -111,7 +111,7 @@ def test_training_blueprint_lays_out_every_unit(training_file):
 
 
 def test_shapes_are_checked_before_anything_is_sent():
-    logger = TrainingLogger(None, L, N)
+    logger = TrainingView(None, L, N)
     logger.log_validation_sequence(0, **_sequence(0))  # None stream: returns at once
     logger.stream = object()  # would fail on first use
     bad = _sequence(0)
@@ -123,4 +123,4 @@ def test_shapes_are_checked_before_anything_is_sent():
     with pytest.raises(ValueError, match=r"unit_outputs\[1\]"):
         logger.log_validation_sequence(0, **bad)
     with pytest.raises(ValueError, match="num_layers"):
-        TrainingLogger(None, 0, N)
+        TrainingView(None, 0, N)
