@@ -28,8 +28,9 @@ from typing import Literal
 import numpy as np
 
 from collect.keys import DatasetError
-from collect.tracks import is_track_file, read_track_file, variant_name
-from robot import SEEDED_TRACK_NAMES, TRACK_NAMES, ControllerConfig, FamilyConfig, SimConfig
+from collect.tracks import read_track_file, variant_name
+from robot import SEEDED_TRACK_NAMES, TRACK_NAMES, ControllerConfig, FamilyConfig, SimConfig, controller_config
+from robot.tracks import is_track_file
 
 DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
 MAX_WORKERS = 64
@@ -196,12 +197,6 @@ class CollectConfig:
 def family_config(stored: dict) -> FamilyConfig:
     """The `FamilyConfig` of a dataset config's "family" entry (JSON lists back to tuples)."""
     return FamilyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
-
-
-def controller_config(explore: bool) -> ControllerConfig:
-    """The controller that drives the car: `ControllerConfig` defaults, with or without its noise."""
-    cfg = ControllerConfig()
-    return cfg if explore else cfg.without_noise()
 
 
 def _jsonable(value):

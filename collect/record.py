@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from collect import keys
-from collect.config import NO_TRACK_SEED, EpisodeTask, controller_config
+from collect.config import NO_TRACK_SEED, EpisodeTask
 from collect.tracks import track_facts
 from envs import ControllerPolicy, LineTracerEnv
-from robot import BRANCHES
+from robot import BRANCHES, controller_config
 
 log = logging.getLogger(__name__)
 

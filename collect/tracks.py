@@ -18,11 +18,6 @@ from collect import keys
 from robot import Track, TrackError
 
 
-def is_track_file(spec: str) -> bool:
-    """Whether a --variants entry names a track file rather than a built-in track."""
-    return spec.lower().endswith(".json")
-
-
 def variant_name(spec: str) -> str:
     """The variant a track file records as: its file name without the extension."""
     return Path(spec).stem

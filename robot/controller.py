@@ -107,6 +107,13 @@ class ControllerConfig:
         return replace(self, speed_noise=0.0, gain_noise=0.0, ou_speed_std_m_s=0.0, ou_turn_std_rad_s=0.0)
 
 
+def controller_config(explore: bool) -> ControllerConfig:
+    """The controller that drives the car in every command (linetracer-sim, -collect, -run):
+    `ControllerConfig` defaults, with its exploration noise (`--explore`) or without."""
+    cfg = ControllerConfig()
+    return cfg if explore else cfg.without_noise()
+
+
 @dataclass
 class ControllerState:
     """What the controller remembers between steps (exposed for recorders)."""

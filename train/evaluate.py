@@ -19,7 +19,7 @@ import numpy as np
 import torch
 import tyro
 
-from collect import open_dataset
+from collect import keys, open_dataset
 from collect.dataset import Dataset
 from model import ModelConfig, build_model
 from train.activity import has_layers, layer_activity
@@ -29,9 +29,6 @@ from train.trainer import frames_to_tensor, validation_set
 
 log = logging.getLogger(__name__)
 
-IMAGE_KEY = "observation.image"
-ACTION_KEY = "action"
-JUNCTION_KEY = "label.junction"
 # The comparisons the project's goals are stated in (issue 6): (numerator, denominator, metric, goal).
 GOALS = (
     ("mtafa", "copy_last", "mse_soft", 0.4),
@@ -130,12 +127,12 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
     per_variant: dict[str, _Sums] = {}
     rms = []
     roll_soft, roll_binary, roll_starts = np.zeros(horizon), np.zeros(horizon), 0
-    pixels = int(np.prod(dataset.data[IMAGE_KEY].shape[1:]))
+    pixels = int(np.prod(dataset.data[keys.IMAGE].shape[1:]))
     t0 = time.perf_counter()
     for e in episode_ids:
         ep = dataset.episode(int(e))
-        frames = frames_to_tensor(ep[IMAGE_KEY][None])  # (1, T, 1, H, W)
-        actions = torch.from_numpy(np.ascontiguousarray(ep[ACTION_KEY], dtype=np.float32))  # (T, A)
+        frames = frames_to_tensor(ep[keys.IMAGE][None])  # (1, T, 1, H, W)
+        actions = torch.from_numpy(np.ascontiguousarray(ep[keys.ACTION], dtype=np.float32))  # (T, A)
         predictions = model(frames, actions[None]).predictions  # (1, T, 1, H, W)
         truth = frames[0, 1:, 0].numpy()  # (T-1, H, W) scored frames
         soft = predictions[0, 1:, 0].numpy()
@@ -143,9 +140,9 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         binary_sq = ((soft > 0.5).astype(np.float32) - truth) ** 2
         everything.add(soft_sq, binary_sq)
         per_variant.setdefault(dataset.episode_variants[int(e)], _Sums.zero()).add(soft_sq, binary_sq)
-        at_junction = ep[JUNCTION_KEY][1:] >= 0 if JUNCTION_KEY in ep else np.zeros(len(truth), bool)
+        at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0 if keys.LABEL_JUNCTION in ep else np.zeros(len(truth), bool)
         junction.add(soft_sq, binary_sq, at_junction)
-        moved = (ep[IMAGE_KEY][1:] != ep[IMAGE_KEY][:-1]).any(axis=(1, 2))
+        moved = (ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]).any(axis=(1, 2))
         changed.add(soft_sq, binary_sq, moved)
         # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
         rms.append((np.sqrt(soft_sq.sum()) / len(truth), np.sqrt(binary_sq.sum()) / len(truth)))
@@ -249,7 +246,7 @@ def run(cfg: EvalConfig) -> dict:
     torch.set_num_threads(resolve_threads(cfg.threads))
     dataset = open_dataset(cfg.data)
     main_model, main_ckpt = load_model(cfg.checkpoint)
-    image_shape = list(dataset.data[IMAGE_KEY].shape[1:])
+    image_shape = list(dataset.data[keys.IMAGE].shape[1:])
     if list(main_model.config.image_shape) != image_shape:
         raise ValueError(f"{cfg.checkpoint}: model frames {list(main_model.config.image_shape)} != dataset frames {image_shape}")
     if cfg.episodes == "val":
