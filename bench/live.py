@@ -1,4 +1,4 @@
-"""`linetracer-bench live [perf|delay|all]`: the closed loop with the predictor online.
+"""`linetracer-bench live [perf|loop|memory]`: the speed of the closed loop with the predictor online.
 
 perf (the default) = loop + memory:
   (a) loop: control steps/s on one thread: env + controller + copy_last (the loop without a real model), + the
@@ -7,12 +7,10 @@ perf (the default) = loop + memory:
       Goals: >= 1,000 steps/s with the model online (20x real time); logging keeps >= 70% of that.
   (b) memory: RSS sampled every 1,000 steps of one long run (no logging, then with logging), and its slope
       by least squares over the second half (`--memory-steps 100000` for the full check).
-delay: every built-in track x sensor delay K in {0, 2, 5, 10, 15, 20} x {delayed, compensated}: mean cross-track
-  error and line losses per lap, and the fraction of the delay's cost that compensation recovers,
-  (delayed - compensated) / (delayed - undelayed). Goal: >= 0.5.
+How well compensation drives with a delayed camera is a finding, not a speed: section 7 of
+`linetracer-report` (report/delay.py).
 
     linetracer-bench live --checkpoint runs/mtafa
-    linetracer-bench live delay --checkpoint runs/mtafa --laps 1
 
 The model is --checkpoint, else the shipped one, else a quick one trained here on a fresh small dataset
 (the output says so; its figures are then only a smoke test).
@@ -23,7 +21,6 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -33,20 +30,16 @@ import torch
 
 from envs import ControllerPolicy, LineTracerEnv
 from live.cli import footprint_car
-from live.loop import drive
+from live.loop import LoopConfig, drive
 from live.config import LiveError
 from live.models import load_checkpoint_model, shipped_checkpoint
 from live.online import OnlineModel
 from model import ModelConfig, build_model
-from robot import TRACK_NAMES, ControllerConfig
+from robot import ControllerConfig
 from viz import LiveLogger, live_blueprint, open_recording
 
-# The issue asks for K <= 10; with the project's controller (a camera look-ahead of 12-20 cm) a delay only
-# starts to cost tracking at about K = 15 (0.3 s), so 15 and 20 are measured too.
-DELAYS = (0, 2, 5, 10, 15, 20)
 GOAL_STEPS_PER_S = 1000
 GOAL_LOGGED_FRACTION = 0.7
-GOAL_RECOVERED = 0.5
 
 
 def _rss_mib() -> float:
@@ -116,7 +109,7 @@ def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> No
     foot, track = footprint_car(env), env.unwrapped.track
 
     def plain(predictor):
-        return lambda: drive(env, policy, predictor, steps=steps)
+        return lambda: drive(env, policy, predictor, LoopConfig(steps=steps))
 
     def logged():
         sink = open_recording("linetracer-bench-live", "file", workdir / "bench.rrd",
@@ -124,7 +117,7 @@ def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> No
         logger = LiveLogger(sink.stream, num_layers=num_layers, num_units=num_units, footprint_car=foot,
                             track_lines=[line.vertices_m for line in track.lines], line_width_m=track.width_m)
         try:
-            return drive(env, policy, fast, steps=steps, logger=logger)
+            return drive(env, policy, fast, LoopConfig(steps=steps), logger=logger)
         finally:  # the final flush and the file's footer are part of logging's cost
             logger.close()
             sink.close()
@@ -178,7 +171,8 @@ def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
             logger = LiveLogger(sink.stream, num_layers=num_layers, num_units=num_units, footprint_car=foot,
                                 track_lines=[line.vertices_m for line in track.lines], line_width_m=track.width_m)
         try:
-            result = drive(long_env, long_policy, fast, steps=memory_steps, logger=logger, on_step=sample)
+            result = drive(long_env, long_policy, fast, LoopConfig(steps=memory_steps), logger=logger,
+                           on_step=sample)
         finally:
             if logger is not None:
                 logger.close()
@@ -194,86 +188,18 @@ def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
         print(f"| {label} | {first:.1f} | {end:.1f} | {slope:+.2f} | {result.steps:,} |")
 
 
-def _delay(model: torch.nn.Module, tracks: list[str], delays: list[int], laps: int, max_steps: int,
-           feed: str) -> None:
-    predictor = OnlineModel(model, model.name)
-    print(f"(c) sensor delay on {', '.join(tracks)}: {laps} lap(s) per run (at most {max_steps} steps), "
-          f"controller without exploration noise, rollout feeds {feed} predictions\n")
-    print("| track | K | mode | cross-track mean cm | line losses per lap | laps driven | ended early | "
-          "delayed-frame MSE vs current | policy-frame MSE vs current |")
-    print("|---|---:|---|---:|---:|---:|---|---:|---:|")
-    table: dict[tuple[str, int, str], dict] = {}
-    for track in tracks:
-        env = _env(track)
-        policy = ControllerPolicy(env)
-        for k in delays:
-            for mode in (("undelayed",) if k == 0 else ("delayed", "compensated")):
-                result = drive(env, policy, predictor, steps=max_steps, laps=laps, sensor_delay=k,
-                               compensate=mode == "compensated", rollout_feed=feed)
-                m = result.metrics()
-                delayed_mse = m["delayed_frame_vs_current"]["mse_binary"] if k else 0.0
-                # Binarised, as the policy sees it: in the same run as the delayed frame's column.
-                policy_mse = m["compensated_vs_current"]["mse_binary"] if mode == "compensated" else delayed_mse
-                row = {"cross_cm": m["cross_track_mean_m"] * 100, "losses": m["line_losses_per_lap"],
-                       "laps": m["laps_driven"], "terminated": m["terminated"]}
-                table[(track, k, mode)] = row
-                print(f"| {track} | {k} | {mode} | {row['cross_cm']:.3f} | {row['losses']:.2f} | {row['laps']:.2f} | "
-                      f"{'yes' if row['terminated'] else 'no'} | {delayed_mse:.4f} | {policy_mse:.4f} |")
-        env.close()
-    print("\nRecovered fraction of the delay's cost, (delayed - compensated) / (delayed - undelayed); "
-          "n/a where the delay costs < 0.01 cm or < 0.05 losses per lap\n")
-    print("| K | cross-track, per track | mean | line losses/lap, per track | mean |")
-    print("|---:|---|---:|---|---:|")
-    everything: dict[str, list[float]] = {"cross_cm": [], "losses": []}
-    for k in delays:
-        if k == 0:
-            continue
-        cells = {"cross_cm": [], "losses": []}
-        for track in tracks:
-            base, delayed = table[(track, 0, "undelayed")], table[(track, k, "delayed")]
-            comp = table[(track, k, "compensated")]
-            for key, floor in (("cross_cm", 0.01), ("losses", 0.05)):
-                cost = delayed[key] - base[key]
-                cells[key].append((delayed[key] - comp[key]) / cost if cost >= floor else math.nan)
-
-        def fmt(values):
-            return ", ".join("n/a" if math.isnan(v) else f"{v:.2f}" for v in values)
-
-        def mean(values):
-            finite = [v for v in values if not math.isnan(v)]
-            return f"{statistics.fmean(finite):.2f}" if finite else "n/a"
-
-        print(f"| {k} | {fmt(cells['cross_cm'])} | {mean(cells['cross_cm'])} | {fmt(cells['losses'])} | "
-              f"{mean(cells['losses'])} |")
-        for key in everything:
-            everything[key] += cells[key]
-    recovered = [v for values in everything.values() for v in values if not math.isnan(v)]
-    verdict = ("no delay cost anything to recover" if not recovered else
-               f"mean over every (track, K, measure) where the delay costs: {statistics.fmean(recovered):.2f}, "
-               f"lowest {min(recovered):.2f}: {'met' if statistics.fmean(recovered) >= GOAL_RECOVERED else 'NOT met'}")
-    print(f"\ngoal: compensation recovers >= {GOAL_RECOVERED:.0%} of the tracking quality the delay costs; {verdict}")
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="linetracer-bench live", description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="?", default="perf", choices=("perf", "loop", "memory", "delay", "all"),
-                        help="perf = loop + memory (the default); all = perf + delay")
+    parser.add_argument("what", nargs="?", default="perf", choices=("perf", "loop", "memory"),
+                        help="perf = loop + memory (the default)")
     parser.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped, else a quick one)")
     parser.add_argument("--steps", type=int, default=3000, help="(a) control steps per timed run")
     parser.add_argument("--repeats", type=int, default=3, help="(a) timed runs per row (best is kept)")
     parser.add_argument("--memory-steps", type=int, default=20000,
                         help="(b) steps of the long run (100000 for the full check)")
-    parser.add_argument("--tracks", default=",".join(TRACK_NAMES), help="(c) comma-separated tracks")
-    parser.add_argument("--delays", default=",".join(map(str, DELAYS)),
-                        help="(c) comma-separated K (0, the reference, is always run)")
-    parser.add_argument("--laps", type=int, default=1, help="(c) laps per run")
-    parser.add_argument("--max-steps", type=int, default=4000, help="(c) most steps per run")
-    parser.add_argument("--rollout-feed", default="binary", choices=("binary", "soft"))
     args = parser.parse_args(argv)
-    tracks = [t.strip() for t in args.tracks.split(",") if t.strip()]
-    delays = sorted({int(k) for k in args.delays.split(",")} | {0})
-    if any(t not in TRACK_NAMES for t in tracks) or min(delays) < 0 or args.steps < 1 or args.memory_steps < 1000:
-        parser.error(f"--tracks from {', '.join(TRACK_NAMES)}; --delays >= 0; --steps >= 1; --memory-steps >= 1000")
+    if args.steps < 1 or args.memory_steps < 1000:
+        parser.error("--steps >= 1; --memory-steps >= 1000")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="linetracer-bench-live-") as tmp:
@@ -281,16 +207,14 @@ def main(argv: list[str] | None = None) -> int:
         path, origin = _checkpoint(args.checkpoint, workdir)
         model, ckpt = load_checkpoint_model(path)
         print(f"model: {ckpt['model_name']} from {path} ({origin}, step {ckpt['step']})\n")
-        parts = {"perf": ("loop", "memory"), "all": ("loop", "memory", "delay")}.get(args.what, (args.what,))
+        parts = {"perf": ("loop", "memory")}.get(args.what, (args.what,))
         for i, part in enumerate(parts):
             if i:
                 print()
             if part == "loop":
                 _loop(model, args.steps, args.repeats, workdir)
-            elif part == "memory":
-                _memory(model, args.memory_steps, workdir)
             else:
-                _delay(model, tracks, delays, args.laps, args.max_steps, args.rollout_feed)
+                _memory(model, args.memory_steps, workdir)
     return 0
 
 

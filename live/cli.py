@@ -25,11 +25,12 @@ import tyro
 from envs import LineTracerEnv
 from live.config import LiveConfig, LiveError
 from live.gui import GuiOverlay
-from live.loop import LoopResult, drive
+from live.loop import LoopConfig, LoopResult, drive
 from live.models import check_image_shape, load_checkpoint_model, resolve_model
 from live.online import OnlineModel
 from live.policy import load_policy
-from robot import ControllerConfig, SimConfig, TrackError
+from robot import SimConfig, TrackError, controller_config
+from robot.tracks import check_track_spec
 from viz import LiveLogConfig, LiveLogger, live_blueprint, open_recording, parse_sink
 
 APPLICATION_ID = "linetracer-run"
@@ -42,11 +43,10 @@ log = logging.getLogger(__name__)
 
 def make_env(cfg: LiveConfig) -> LineTracerEnv:
     """The env the run drives: the track, the termination timeout, PyBullet's window with --gui."""
-    controller = ControllerConfig() if cfg.explore else ControllerConfig().without_noise()
-    track = cfg.track if not str(cfg.track).lower().endswith(".json") else Path(cfg.track)
     try:
-        return LineTracerEnv(track=track, track_seed=cfg.track_seed, lost_line_timeout_s=cfg.lost_line_timeout_s,
-                             sim_config=SimConfig(gui=cfg.gui), controller_config=controller)
+        return LineTracerEnv(track=check_track_spec(cfg.track), track_seed=cfg.track_seed,
+                             lost_line_timeout_s=cfg.lost_line_timeout_s, sim_config=SimConfig(gui=cfg.gui),
+                             controller_config=controller_config(cfg.explore))
     except (TrackError, ValueError, OSError) as err:
         raise LiveError(f"--track {cfg.track}: {err}") from None
 
@@ -75,6 +75,13 @@ def build_predictors(cfg: LiveConfig, image_shape: tuple[int, int]) -> tuple[Onl
         taken.add(label)
         baselines.append(OnlineModel(other, label, jit=cfg.jit))
     return predictor, baselines, facts
+
+
+def loop_config(cfg: LiveConfig) -> LoopConfig:
+    """The loop's share of the command's flags."""
+    return LoopConfig(steps=cfg.steps, laps=cfg.laps, seed=cfg.seed, sensor_delay=cfg.sensor_delay,
+                      compensate=cfg.compensate, rollout_feed=cfg.rollout_feed, realtime=cfg.realtime,
+                      record=cfg.record, progress=cfg.progress)
 
 
 def _finite(value):
@@ -114,10 +121,8 @@ def run(cfg: LiveConfig) -> dict:
                                 track_lines=[line.vertices_m for line in track.lines], line_width_m=track.width_m,
                                 config=LiveLogConfig(representation_every=cfg.representation_every))
         overlay = GuiOverlay(env.unwrapped.sim.client, foot) if cfg.gui else None
-        result = drive(env, policy, predictor, steps=cfg.steps, laps=cfg.laps, seed=cfg.seed,
-                       sensor_delay=cfg.sensor_delay, compensate=cfg.compensate, rollout_feed=cfg.rollout_feed,
-                       baselines=baselines, logger=logger, overlay=overlay, realtime=cfg.realtime,
-                       record=cfg.record, progress=cfg.progress)
+        result = drive(env, policy, predictor, loop_config(cfg), baselines=baselines, logger=logger,
+                       overlay=overlay)
     finally:
         if logger is not None:
             logger.close()

@@ -7,9 +7,9 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from robot import TRACK_NAMES
+from live.loop import ROLLOUT_FEEDS
+from robot.tracks import check_track_spec
 
-ROLLOUT_FEEDS = ("soft", "binary")
 # 1 s. With --compensate a delay of K costs K model steps per control step; the delayed controller loses
 # the line from K = 15 on (linetracer-bench live delay), so longer delays only measure its failure.
 MAX_SENSOR_DELAY = 50
@@ -41,9 +41,9 @@ class LiveConfig:
     baselines: tuple[Path, ...] = ()
     """More checkpoints scored online on the same frames and commands, side by side in metrics.json."""
     track: str = "base"
-    """Built-in track (base, variant1, variant2, variant3, junction, random) or a .json track file."""
+    """Built-in track (base, variant1, variant2, variant3, junction, random, procedural) or a .json track file."""
     track_seed: int = 0
-    """Seed of the `random` track."""
+    """Seed of the `random` and `procedural` tracks."""
     steps: int = 3000
     """Control steps of 0.02 s (3000 = 60 s, more than a lap of base); with --laps, the most steps."""
     laps: int = 0
@@ -102,10 +102,11 @@ class LiveConfig:
             raise LiveError(f"--lost-line-timeout-s must be positive, got {self.lost_line_timeout_s}")
         if self.threads < 1:
             raise LiveError(f"--threads must be >= 1, got {self.threads}")
-        track = str(self.track)
-        if track not in TRACK_NAMES and not track.lower().endswith(".json"):
-            raise LiveError(f"unknown track {track!r}; valid tracks: {', '.join(TRACK_NAMES)}, or a .json file")
-        if track.lower().endswith(".json") and not Path(track).is_file():
+        try:
+            track = check_track_spec(self.track)
+        except ValueError as err:
+            raise LiveError(f"--track: {err}") from None
+        if isinstance(track, Path) and not track.is_file():
             raise LiveError(f"--track {track}: no such file")
         if self.policy and ":" not in self.policy:
             raise LiveError(f"--policy must be module:callable, got {self.policy!r}")

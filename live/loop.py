@@ -35,36 +35,72 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from collect import keys
 from live.online import LatencyHistogram, OnlineModel, PairScore
-from train.evaluate import ACTION_KEY, IMAGE_KEY
 
-POSE_KEY = "observation.pose"
-TIMESTAMP_KEY = "timestamp"
+ROLLOUT_FEEDS = ("soft", "binary")
+
+
+@dataclass(frozen=True)
+class LoopConfig:
+    """How one run of `drive` goes: when it ends, the sensor delay and its compensation, pacing, what it keeps."""
+
+    steps: int
+    """Control steps to run at most."""
+    laps: int = 0
+    """Stop once this many laps are completed (0: run `steps` steps)."""
+    seed: int = 0
+    """Seed of the env reset and of the policy's `reset(seed)`, if it has one."""
+    reset_options: dict | None = None
+    """`env.reset(options=...)`."""
+    sensor_delay: int = 0
+    """K: frame i_j reaches the policy and the predictors at step j + K (see the module docstring)."""
+    compensate: bool = False
+    """With K >= 1: the policy sees the model's K-step open-loop prediction of the current frame."""
+    rollout_feed: str = "binary"
+    """What the open-loop rollout feeds back as the next frame: binary (binarised at 0.5) or soft."""
+    realtime: bool = False
+    """Pace the loop at wall-clock speed (one step per control period)."""
+    record: bool = False
+    """Keep the frames, commands, poses and times in `LoopResult.trace` (memory grows with the run)."""
+    progress: bool = False
+    """Show a progress bar."""
+
+    def __post_init__(self) -> None:
+        for name in ("steps", "laps", "sensor_delay"):
+            if getattr(self, name) < (1 if name == "steps" else 0):
+                raise ValueError(f"LoopConfig.{name} must be >= {1 if name == 'steps' else 0}, "
+                                 f"got {getattr(self, name)}")
+        if self.compensate and self.sensor_delay == 0:
+            raise ValueError("LoopConfig.compensate needs sensor_delay >= 1")
+        if self.rollout_feed not in ROLLOUT_FEEDS:
+            raise ValueError(f"LoopConfig.rollout_feed must be one of {', '.join(ROLLOUT_FEEDS)}, "
+                             f"got {self.rollout_feed!r}")
 
 
 @dataclass
 class LoopResult:
-    """What one run of the loop measured."""
+    """What one run of the loop measured (the running sums start at zero)."""
 
-    steps: int
-    terminated: bool
-    laps: int
-    lap_length_m: float
-    lap_progress_m: float
-    cross_track_sum_m: float
-    cross_track_sq_sum_m2: float
-    cross_track_max_m: float
-    line_losses: int
-    lost_steps: int
-    wall_s: float
-    cpu_s: float
+    predictor: OnlineModel | None = None
+    baselines: Sequence[OnlineModel] = ()
+    sensor_delay: int = 0
+    compensate: bool = False
+    steps: int = 0
+    terminated: bool = False
+    laps: int = 0
+    lap_length_m: float = 0.0
+    lap_progress_m: float = 0.0
+    cross_track_sum_m: float = 0.0
+    cross_track_sq_sum_m2: float = 0.0
+    cross_track_max_m: float = 0.0
+    line_losses: int = 0
+    lost_steps: int = 0
+    wall_s: float = 0.0
+    cpu_s: float = 0.0
     """CPU time of the process over the loop (all its threads): on a shared machine, the time the loop would
     take on a core of its own."""
-    sim_time_s: float
-    predictor: OnlineModel
-    baselines: Sequence[OnlineModel]
-    sensor_delay: int
-    compensate: bool
+    sim_time_s: float = 0.0
     rollout_latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     compensated: PairScore = field(default_factory=PairScore)
     """The policy's input (the compensated prediction) against the frame the camera sees at the same step."""
@@ -124,113 +160,117 @@ def lap_length_m(env: gym.Env) -> float:
     return main.length_m if main.closed else 0.0
 
 
+class _SensorHistory:
+    """The last `size` frames' readings and commands, by frame index j (each list at slot j % size): what
+    the sensors saw at frame j and the command u_j issued after it."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.frames: list[np.ndarray | None] = [None] * size  # (H, W) uint8
+        self.line_sensors: list[np.ndarray | None] = [None] * size
+        self.wheel_velocity: list[np.ndarray | None] = [None] * size
+        self.poses: list[np.ndarray | None] = [None] * size
+        self.times_s: list[float] = [0.0] * size
+        self.commands: list[torch.Tensor | None] = [None] * size  # (1, 2) float32, rad/s
+        self.commands_np: list[np.ndarray | None] = [None] * size  # (2,) float32, rad/s
+
+    def slot(self, frame_index: int) -> int:
+        return frame_index % self.size
+
+
 @torch.no_grad()
 def drive(
     env: gym.Env,
     policy: Callable[[dict], np.ndarray],
     predictor: OnlineModel,
+    config: LoopConfig,
     *,
-    steps: int,
-    laps: int = 0,
-    seed: int = 0,
-    reset_options: dict | None = None,
-    sensor_delay: int = 0,
-    compensate: bool = False,
-    rollout_feed: str = "binary",
     baselines: Sequence[OnlineModel] = (),
     logger=None,
     overlay=None,
-    realtime: bool = False,
-    record: bool = False,
-    progress: bool = False,
     on_step: Callable[[int], None] | None = None,
 ) -> LoopResult:
-    """Reset `env` (seed, options) and the predictors, then run the loop (see the module docstring) for
-    `steps` steps, or until `laps` laps are completed (if > 0) or the env ends the episode.
+    """Reset `env` (seed, options) and the predictors, then run the loop (see the module docstring) as
+    `config` says: `config.steps` steps, or until `config.laps` laps are completed (if > 0) or the env ends
+    the episode.
 
-    `logger`: a `viz.LiveLogger` for the driving predictor's stream (with a delay, logged as frames arrive, at
-    their own step); `overlay`: a `live.gui.GuiOverlay`, drawing the one-step prediction (with --compensate,
-    the compensated prediction of the current frame);
-    `record`: keep the frames, commands and poses in `LoopResult.trace` (memory grows with the run);
-    `on_step(k)`: called after every step (benchmarks sample memory with it)."""
-    K = int(sensor_delay)
-    if K < 0:
-        raise ValueError(f"sensor_delay must be >= 0, got {K}")
-    if compensate and K == 0:
-        raise ValueError("compensate needs sensor_delay >= 1")
-    obs, info = env.reset(seed=seed, options=reset_options)
+    `baselines`: more predictors scored on the same frames (they do not steer); `logger`: a `viz.LiveLogger`
+    for the driving predictor's stream (with a delay, logged as frames arrive, at their own step); `overlay`:
+    a `live.gui.GuiOverlay`, drawing the one-step prediction (with compensation, the compensated prediction of
+    the current frame); `on_step(k)`: called after every step (benchmarks sample memory with it)."""
+    delay, compensate = config.sensor_delay, config.compensate
+    obs, info = env.reset(seed=config.seed, options=config.reset_options)
     reset = getattr(policy, "reset", None)
     if callable(reset):
-        reset(seed)
+        reset(config.seed)
     for model in (predictor, *baselines):
         model.reset()
     dt_s = env.unwrapped.sim_config.control_dt_s
-    lap_m = lap_length_m(env)
-    # Ring buffers over frame index j (slot j % R): what the sensors saw at frame j, and command u_j.
-    R = K + 2
-    frames, sensors, wheels, poses, times = [None] * R, [None] * R, [None] * R, [None] * R, [0.0] * R
-    commands: list[torch.Tensor | None] = [None] * R
-    commands_np: list[np.ndarray | None] = [None] * R
-    result = LoopResult(steps=0, terminated=False, laps=0, lap_length_m=lap_m, lap_progress_m=0.0,
-                        cross_track_sum_m=0.0, cross_track_sq_sum_m2=0.0, cross_track_max_m=0.0, line_losses=0,
-                        lost_steps=0, wall_s=0.0, cpu_s=0.0, sim_time_s=0.0, predictor=predictor,
-                        baselines=tuple(baselines), sensor_delay=K, compensate=compensate)
-    trace = {IMAGE_KEY: [], ACTION_KEY: [], POSE_KEY: [], TIMESTAMP_KEY: []} if record else None
+    # Frames k - delay .. k are in use at once (delay + 1 slots), and one slot spare.
+    history = _SensorHistory(delay + 2)
+    result = LoopResult(predictor=predictor, baselines=tuple(baselines), sensor_delay=delay, compensate=compensate,
+                        lap_length_m=lap_length_m(env))
+    trace = {keys.IMAGE: [], keys.ACTION: [], keys.POSE: [], keys.TIMESTAMP: []} if config.record else None
     attention = logger is not None and predictor.num_layers > 0
 
     def feed(j: int, next_pose: np.ndarray) -> None:
         """Frame j and command u_j reach the predictors."""
-        s = j % R
-        frame, command = frames[s], commands[s]
+        at = history.slot(j)
+        frame, command = history.frames[at], history.commands[at]
         wants = (logger is not None and predictor.has_representations and logger.wants_representations(j))
         predicted, weights, reps = predictor.step(frame, command, attention=attention, internals=wants)
         for b in baselines:
             b.step(frame, command)
         if logger is not None:
-            logger.log_step(j, times[s], frame, poses[s], wheels[s], predicted_next=predicted, attention=weights,
-                            command=commands_np[s], next_pose=next_pose, representations=reps)
+            logger.log_step(j, history.times_s[at], frame, history.poses[at], history.wheel_velocity[at],
+                            predicted_next=predicted, attention=weights, command=history.commands_np[at],
+                            next_pose=next_pose, representations=reps)
         if overlay is not None and not compensate:
             overlay.show(next_pose, predicted)
 
-    bar = tqdm(total=steps, disable=not progress, desc="linetracer-run", unit="step", mininterval=0.5)
+    bar = tqdm(total=config.steps, disable=not config.progress, desc="linetracer-run", unit="step", mininterval=0.5)
     lost_before = False
     lap_progress_m = 0.0
     t_start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        for k in range(steps):
-            s = k % R
-            frames[s], sensors[s], wheels[s] = obs["image"], obs["line_sensors"], obs["wheel_velocity"]
-            poses[s], times[s] = info["pose"], info["sim_time_s"]
-            if K:
-                j = k - K
-                if j >= 0:
-                    feed(j, poses[(j + 1) % R])  # frame j + 1 <= k has been captured: its pose is known
-                d = max(j, 0) % R
-                image = frames[d]
-                if j >= 0:
-                    result.delayed.add(image, frames[s])
+        for k in range(config.steps):
+            now = history.slot(k)
+            history.frames[now], history.poses[now], history.times_s[now] = obs["image"], info["pose"], \
+                info["sim_time_s"]
+            history.line_sensors[now], history.wheel_velocity[now] = obs["line_sensors"], obs["wheel_velocity"]
+            if delay:
+                arrived = k - delay  # the frame reaching the policy and the predictors now
+                if arrived >= 0:
+                    # frame arrived + 1 <= k has been captured: its pose is known
+                    feed(arrived, history.poses[history.slot(arrived + 1)])
+                seen = history.slot(max(arrived, 0))
+                image = history.frames[seen]
+                if arrived >= 0:
+                    result.delayed.add(image, history.frames[now])
                     if compensate:
                         t0 = time.perf_counter()
-                        now = predictor.rollout([commands[i % R] for i in range(j + 1, k)], rollout_feed)  # (H, W)
+                        since = [history.commands[history.slot(i)] for i in range(arrived + 1, k)]
+                        predicted_now = predictor.rollout(since, config.rollout_feed)  # (H, W)
                         result.rollout_latency.add(time.perf_counter() - t0)
-                        result.compensated.add(now, frames[s])
-                        image = (now > 0.5).astype(np.uint8)
+                        result.compensated.add(predicted_now, history.frames[now])
+                        image = (predicted_now > 0.5).astype(np.uint8)
                         if overlay is not None:  # what steers: the prediction of the floor under the car now
-                            overlay.show(poses[s], now)
-                policy_obs = {"image": image, "line_sensors": sensors[d], "wheel_velocity": wheels[d]}
+                            overlay.show(history.poses[now], predicted_now)
+                policy_obs = {"image": image, "line_sensors": history.line_sensors[seen],
+                              "wheel_velocity": history.wheel_velocity[seen]}
             else:
                 policy_obs = obs
             action = policy(policy_obs)
             obs, _, terminated, truncated, info = env.step(action)
             command = np.asarray(info["command"], dtype=np.float32).reshape(2)  # u_k, rad/s
-            commands_np[s] = command
-            commands[s] = torch.from_numpy(command.reshape(1, 2))  # (1, 2)
+            history.commands_np[now] = command
+            history.commands[now] = torch.from_numpy(command.reshape(1, 2))  # (1, 2)
             if trace is not None:
-                trace[IMAGE_KEY].append(frames[s])
-                trace[ACTION_KEY].append(command)
-                trace[POSE_KEY].append(poses[s])
-                trace[TIMESTAMP_KEY].append(times[s])
-            if K == 0:
+                trace[keys.IMAGE].append(history.frames[now])
+                trace[keys.ACTION].append(command)
+                trace[keys.POSE].append(history.poses[now])
+                trace[keys.TIMESTAMP].append(history.times_s[now])
+            if delay == 0:
                 feed(k, info["pose"])
             cross = abs(float(info["cross_track_m"]))
             result.cross_track_sum_m += cross
@@ -249,14 +289,14 @@ def drive(
             bar.update(1)
             if on_step is not None:
                 on_step(k)
-            if realtime:
+            if config.realtime:
                 wait_s = t_start + (k + 1) * dt_s - time.perf_counter()
                 if wait_s > 0:
                     time.sleep(wait_s)
             if terminated or truncated:
                 result.terminated = bool(terminated)
                 break
-            if laps and result.laps >= laps:
+            if config.laps and result.laps >= config.laps:
                 break
     finally:
         bar.close()

@@ -13,10 +13,10 @@ import logging
 import math
 import time
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch.utils import _pytree as pytree
 
 log = logging.getLogger(__name__)
 
@@ -26,23 +26,68 @@ TRACE_TOLERANCE = 1e-5
 TRACE_CHECK_STEPS = 5
 
 
+@dataclass(frozen=True)
+class StateSpec:
+    """The structure of a model's recurrent state, so the state can travel as a flat list of tensors
+    (what `torch.jit.trace` takes and returns): `kind` is the NamedTuple class, tuple or list, `children`
+    one spec per entry, `None` where the entry is a tensor. Written out here because torch's pytree is
+    private (`torch.utils._pytree`) and changes between releases."""
+
+    kind: type
+    children: tuple[StateSpec | None, ...]
+
+
+def flatten_state(state) -> tuple[list[torch.Tensor], StateSpec | None]:
+    """The tensors of `state` (NamedTuples, tuples and lists of tensors, nested), depth first, and its spec."""
+    if isinstance(state, torch.Tensor):
+        return [state], None
+    if not isinstance(state, (tuple, list)):
+        raise TypeError(f"a model state holds tensors in NamedTuples, tuples and lists, got {type(state).__name__}")
+    leaves: list[torch.Tensor] = []
+    children = []
+    for entry in state:
+        entry_leaves, entry_spec = flatten_state(entry)
+        leaves += entry_leaves
+        children.append(entry_spec)
+    return leaves, StateSpec(type(state), tuple(children))
+
+
+def unflatten_state(leaves: list[torch.Tensor] | tuple[torch.Tensor, ...], spec: StateSpec | None):
+    """The state `flatten_state` took apart: `leaves` in its order, rebuilt as `spec` says."""
+    remaining = iter(leaves)
+    state = _rebuild(remaining, spec)
+    if next(remaining, None) is not None:
+        raise ValueError(f"unflatten_state: more tensors than the state's spec holds ({len(leaves)} given)")
+    return state
+
+
+def _rebuild(leaves, spec: StateSpec | None):
+    if spec is None:
+        leaf = next(leaves, None)
+        if leaf is None:
+            raise ValueError("unflatten_state: fewer tensors than the state's spec holds")
+        return leaf
+    entries = [_rebuild(leaves, child) for child in spec.children]
+    return spec.kind(*entries) if hasattr(spec.kind, "_fields") else spec.kind(entries)  # NamedTuple or tuple
+
+
 class _StepModule(torch.nn.Module):
     """`model.step` over flat tensors (frame, action, *state leaves) -> (prediction, [attention (L, N)],
     *leaves), the form `torch.jit.trace` takes. The state's structure is fixed at construction."""
 
-    def __init__(self, model: torch.nn.Module, spec: pytree.TreeSpec, attention_layers: int) -> None:
+    def __init__(self, model: torch.nn.Module, spec: StateSpec | None, attention_layers: int) -> None:
         super().__init__()
         self.model = model
         self.spec = spec
         self.attention_layers = attention_layers
 
     def forward(self, frame: torch.Tensor, action: torch.Tensor, *leaves: torch.Tensor):
-        state = pytree.tree_unflatten(list(leaves), self.spec)
+        state = unflatten_state(list(leaves), self.spec)
         prediction, state, internals = self.model.step(frame, action, state,
                                                        return_internals=self.attention_layers > 0)
         # One (L, N) tensor: a single conversion to numpy per step instead of one per layer.
         attention = (torch.cat(internals.attention, 0),) if self.attention_layers else ()
-        return (prediction, *attention, *pytree.tree_flatten(state)[0])
+        return (prediction, *attention, *flatten_state(state)[0])
 
 
 class OnlineModel:
@@ -65,7 +110,7 @@ class OnlineModel:
         self.num_layers = len(internals.attention) if internals is not None else 0
         self.num_units = int(internals.attention[0].shape[-1]) if self.num_layers else 0
         self.has_representations = internals is not None and len(internals.unit_outputs) > 0
-        self._spec = pytree.tree_flatten(probe)[1]
+        self._spec = flatten_state(probe)[1]
         self._plain = self._with_attention = None
         self.traced = False
         if jit and any(True for _ in model.parameters()):
@@ -91,7 +136,7 @@ class OnlineModel:
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
-                leaves = pytree.tree_flatten(self.model.init_state(1))[0]
+                leaves = flatten_state(self.model.init_state(1))[0]
                 # Trace from a state that has seen a frame, so no all-zero shortcut is baked in.
                 leaves = list(module(frames[0], actions[0], *leaves)[skip:])
                 traced = torch.jit.freeze(torch.jit.trace(module, (frames[0], actions[0], *leaves),
@@ -117,7 +162,7 @@ class OnlineModel:
         """A new episode: the initial state, nothing predicted yet."""
         with torch.no_grad():
             state = self.model.init_state(1)
-        self._leaves = pytree.tree_flatten(state)[0]
+        self._leaves = flatten_state(state)[0]
         self.prediction_tensor: torch.Tensor | None = None  # (1, C, H, W) of the next frame
         self.prediction: np.ndarray | None = None  # (H, W) float32 view of it
         self.score = FrameScore()
@@ -138,17 +183,17 @@ class OnlineModel:
         x = torch.from_numpy(frame.astype(np.float32).reshape(self._input_shape))  # (1, 1, H, W)
         weights = reps = None
         if internals or (attention and self._with_attention is None):
-            state = pytree.tree_unflatten(self._leaves, self._spec)
+            state = unflatten_state(self._leaves, self._spec)
             prediction, state, inside = self.model.step(x, command, state, return_internals=True)
-            self._leaves = pytree.tree_flatten(state)[0]
+            self._leaves = flatten_state(state)[0]
             if inside is not None and inside.attention:
                 weights = [a[0].numpy() for a in inside.attention]  # (N,) per layer
             if internals and inside is not None and inside.unit_outputs:
                 reps = [u[0].numpy() for u in inside.unit_outputs]  # (N, C, h, w) per layer
         elif self._plain is None:
-            state = pytree.tree_unflatten(self._leaves, self._spec)
+            state = unflatten_state(self._leaves, self._spec)
             prediction, state, _ = self.model.step(x, command, state)
-            self._leaves = pytree.tree_flatten(state)[0]
+            self._leaves = flatten_state(state)[0]
         else:
             if attention and self.num_layers:
                 out = self._with_attention(x, command, *self._leaves)
@@ -176,9 +221,9 @@ class OnlineModel:
                 out = self._plain(fed, command, *leaves)
                 prediction, leaves = out[0], list(out[1:])
             else:
-                state = pytree.tree_unflatten(leaves, self._spec)
+                state = unflatten_state(leaves, self._spec)
                 prediction, state, _ = self.model.step(fed, command, state)
-                leaves = pytree.tree_flatten(state)[0]
+                leaves = flatten_state(state)[0]
         return prediction.numpy().reshape(self.image_shape)
 
 

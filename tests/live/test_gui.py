@@ -60,16 +60,16 @@ class _Shown:
 
 def test_the_loop_draws_the_one_step_prediction_or_with_compensation_what_steers():
     from envs import ControllerPolicy, LineTracerEnv
-    from live.loop import drive
+    from live.loop import LoopConfig, drive
     from live.online import OnlineModel
     from model import ModelConfig, build_model
 
     env = LineTracerEnv(track="base")
     predictor = OnlineModel(build_model("copy_last", ModelConfig()), "copy_last")
     plain, compensated = _Shown(), _Shown()
-    drive(env, ControllerPolicy(env), predictor, steps=30, overlay=plain, record=True)
-    result = drive(env, ControllerPolicy(env), predictor, steps=30, sensor_delay=4, compensate=True,
-                   overlay=compensated, record=True)
+    drive(env, ControllerPolicy(env), predictor, LoopConfig(steps=30, record=True), overlay=plain)
+    result = drive(env, ControllerPolicy(env), predictor,
+                   LoopConfig(steps=30, sensor_delay=4, compensate=True, record=True), overlay=compensated)
     env.close()
     assert len(plain.calls) == 30 and len(compensated.calls) == 26
     poses = result.trace["observation.pose"]

@@ -9,8 +9,8 @@ import torch
 from collect import keys
 from collect.dataset import Dataset
 from envs import ControllerPolicy, LineTracerEnv
-from live.loop import drive
-from live.online import LatencyHistogram, OnlineModel
+from live.loop import LoopConfig, drive
+from live.online import LatencyHistogram, OnlineModel, flatten_state, unflatten_state
 from model import ModelConfig, build_model
 from robot import ControllerConfig
 from train.evaluate import evaluate_model, load_model
@@ -41,7 +41,7 @@ def test_online_error_equals_linetracer_eval_on_the_recorded_episode(tiny_model,
     env = _env("junction")
     predictor = OnlineModel(tiny_model, "mtafa", jit=jit)
     assert predictor.traced == jit
-    result = drive(env, ControllerPolicy(env), predictor, steps=STEPS, seed=3, record=True)
+    result = drive(env, ControllerPolicy(env), predictor, LoopConfig(steps=STEPS, seed=3, record=True))
     env.close()
     frames, actions = result.trace[keys.IMAGE], result.trace[keys.ACTION]
     assert frames.shape == (STEPS, 8, 12) and actions.shape == (STEPS, 2)
@@ -77,7 +77,7 @@ def test_delayed_policy_sees_frames_k_steps_old_and_the_model_stream_is_scored_l
     env = _env()
     policy = _Recording(env)
     predictor = OnlineModel(tiny_model, "mtafa")
-    result = drive(env, policy, predictor, steps=STEPS, sensor_delay=delay, record=True)
+    result = drive(env, policy, predictor, LoopConfig(steps=STEPS, sensor_delay=delay, record=True))
     env.close()
     frames, actions = result.trace[keys.IMAGE], result.trace[keys.ACTION]
     seen = np.stack(policy.images)
@@ -99,8 +99,8 @@ def test_compensation_is_the_k_step_open_loop_prediction_with_the_true_past_comm
     env = _env()
     policy = _Recording(env)
     predictor = OnlineModel(tiny_model, "mtafa")
-    result = drive(env, policy, predictor, steps=STEPS, sensor_delay=delay, compensate=True, rollout_feed=feed,
-                   record=True)
+    result = drive(env, policy, predictor, LoopConfig(steps=STEPS, sensor_delay=delay, compensate=True,
+                                                     rollout_feed=feed, record=True))
     env.close()
     frames = torch.from_numpy(result.trace[keys.IMAGE].astype(np.float32)).unsqueeze(1)  # (T, 1, H, W)
     actions = torch.from_numpy(result.trace[keys.ACTION])  # (T, 2)
@@ -156,3 +156,24 @@ def test_a_step_that_does_not_trace_faithfully_runs_eagerly():
     with torch.no_grad():
         prediction, _, _ = predictor.step(frame, torch.zeros(1, 2))
     assert np.all(prediction == 1.0)  # the branch this frame takes, not the one a trace recorded
+
+
+@pytest.mark.parametrize("name", ["mtafa", "lstm", "copy_last"])
+def test_a_model_state_flattens_to_its_tensors_and_back_unchanged(name):
+    # The models' states are NamedTuples of tensors and of tuples of tensors (mtafa's per-layer entries).
+    model = build_model(name, ModelConfig(image_shape=(8, 12), num_units=2))
+    state = model.init_state(1)
+    state = model.step(torch.rand(1, 1, 8, 12), torch.rand(1, 2), state)[1]
+    leaves, spec = flatten_state(state)
+    assert leaves and all(isinstance(leaf, torch.Tensor) for leaf in leaves)
+    rebuilt = unflatten_state([leaf.clone() for leaf in leaves], spec)
+    assert type(rebuilt) is type(state) and rebuilt._fields == state._fields
+    for field in state._fields:
+        original, again = getattr(state, field), getattr(rebuilt, field)
+        assert type(again) is type(original)
+        for a, b in zip(*(flatten_state(x)[0] for x in (original, again)), strict=True):
+            assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="fewer tensors"):
+        unflatten_state(leaves[:-1], spec)
+    with pytest.raises(ValueError, match="more tensors"):
+        unflatten_state([*leaves, leaves[0]], spec)
