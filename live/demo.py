@@ -2,18 +2,18 @@
 
 1. collect a small dataset over base, its three variants and the junction track;
 2. train MT-AFA-PredNet (the paper's direct head, and the residual head for comparison) and the baselines
-   (PredNet without action, LSTM, LSTM with action) briefly;
-3. evaluate them on the held-out episodes against copy-last-frame;
+   (PredNet without action, LSTM, LSTM with action) briefly, side by side (one process per core);
+3. evaluate them on the held-out episodes against copy-last-frame (short rollouts: `train.pipeline`);
 4. run the closed loop on the junction track with MT-AFA-PredNet predicting online;
-then print the table and where the Rerun files are. Every step is the project's own command code, so
-what the demo does a user can do step by step (the commands are printed).
+then print the table, the stage times and where the Rerun files are. Steps 1-3 are `train.pipeline`'s,
+which linetracer-report shares; every step is the project's own command code, so what the demo does a
+user can do step by step (the commands are printed).
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import subprocess
 import sys
 import time
 from dataclasses import dataclass
@@ -21,12 +21,14 @@ from pathlib import Path
 
 import tyro
 
+from collect.config import CollectConfig
 from live.cli import run as run_live
 from live.config import LiveConfig
 from train.config import TrainConfig
 from train.evaluate import EvalConfig, markdown_table
 from train.evaluate import run as evaluate
-from train.trainer import run as train
+from train.pipeline import (QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_command, collect_dataset, side_by_side,
+                            train_all, train_command)
 
 PROG = "linetracer-demo"
 DEMO_VARIANTS = "base,variant1,variant2,variant3,junction"
@@ -78,36 +80,29 @@ def run(cfg: DemoConfig) -> dict:
     commands: list[str] = []
 
     t0 = time.perf_counter()
-    # The collector runs as its own command: live/ does not import collect/ (STYLE.md's layering), and
-    # this is exactly the command a user would type.
-    collect_args = ["--out", str(data), "--variants", DEMO_VARIANTS, "--episodes", str(cfg.episodes),
-                    "--steps", str(cfg.steps), "--seed", str(cfg.seed), "--workers", str(cfg.workers)]
-    if not cfg.progress:
-        collect_args.append("--no-progress")
-    done = subprocess.run([sys.executable, "-m", "collect.cli", *collect_args], capture_output=True, text=True)
-    if done.returncode != 0:
-        lines = [line for line in done.stderr.splitlines() if line.startswith("linetracer-collect")]
-        raise ValueError(lines[-1] if lines else f"linetracer-collect failed with exit status {done.returncode}")
-    commands.append("linetracer-collect " + " ".join(collect_args))
+    collect_cfg = CollectConfig(out=str(data), variants=DEMO_VARIANTS, episodes=cfg.episodes, steps=cfg.steps,
+                                seed=cfg.seed, workers=cfg.workers, progress=cfg.progress)
+    collect_dataset(collect_cfg)
+    commands.append(collect_command(collect_cfg))
     timings["collect_s"] = time.perf_counter() - t0
 
-    runs = {}
-    for name, model, head in DEMO_RUNS:
-        t0 = time.perf_counter()
-        run_dir = out / name
-        train_cfg = TrainConfig(data=data, out=run_dir, steps=cfg.train_steps, seed=cfg.seed, model=model,
-                                head=head, resume=(run_dir / "checkpoint.pt").exists(), progress=cfg.progress)
-        train(train_cfg)
-        runs[name] = run_dir
-        commands.append(f"linetracer-train --data {data} --out {run_dir} --steps {cfg.train_steps} "
-                        f"--seed {cfg.seed} --model {model}" + (f" --head {head}" if head else ""))
-        timings[f"train_{name}_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    runs = {name: out / name for name, _, _ in DEMO_RUNS}
+    train_cfgs = [TrainConfig(data=str(data), out=runs[name], steps=cfg.train_steps, seed=cfg.seed, model=model,
+                              head=head, progress=cfg.progress) for name, model, head in DEMO_RUNS]
+    trained = train_all(train_cfgs, progress=cfg.progress)
+    commands += [train_command(c) for c in train_cfgs]
+    timings["train_s"] = time.perf_counter() - t0
+    processes, threads = side_by_side(len(train_cfgs))
 
     t0 = time.perf_counter()
     eval_out = out / "eval.json"
-    report = evaluate(EvalConfig(checkpoint=runs["mtafa"], data=data, out=eval_out,
-                                 baselines=tuple(runs[n] for n, _, _ in DEMO_RUNS[1:])))
-    commands.append(f"linetracer-eval --checkpoint {runs['mtafa']} --data {data} --out {eval_out} --baselines "
+    eval_cfg = EvalConfig(checkpoint=runs["mtafa"], data=str(data), out=eval_out,
+                          baselines=tuple(runs[n] for n, _, _ in DEMO_RUNS[1:]), horizon=QUICK_HORIZON,
+                          rollout_every=QUICK_ROLLOUT_EVERY)
+    report = evaluate(eval_cfg)
+    commands.append(f"linetracer-eval --checkpoint {runs['mtafa']} --data {data} --out {eval_out} --horizon "
+                    f"{eval_cfg.horizon} --rollout-every {eval_cfg.rollout_every} --baselines "
                     + " ".join(str(runs[n]) for n, _, _ in DEMO_RUNS[1:]))
     timings["eval_s"] = time.perf_counter() - t0
 
@@ -120,6 +115,9 @@ def run(cfg: DemoConfig) -> dict:
     timings["live_s"] = time.perf_counter() - t0
 
     summary = {"eval": str(eval_out), "live": live, "timings_s": {k: round(v, 1) for k, v in timings.items()},
+               # Each run's own training time (they overlap: train_s is the stage's wall time).
+               "train_runs_s": {p.name: round(r.seconds, 1) for p, r in trained.items()},
+               "train_side_by_side": {"processes": processes, "threads_each": threads},
                "commands": commands, "report": report,
                "rerun_files": [str(runs[n] / "train.rrd") for n, _, _ in DEMO_RUNS] + [str(live_dir / "live.rrd")]}
     (out / "demo.json").write_text(json.dumps({k: v for k, v in summary.items() if k != "report"}, indent=1))
@@ -148,7 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     print("\nthe same, step by step:")
     for command in summary["commands"]:
         print(f"  {command}")
-    print(f"\ndone in {time.perf_counter() - t0:.0f} s; timings in {Path(cfg.out) / 'demo.json'}")
+    stages = ", ".join(f"{k.removesuffix('_s')} {v:.0f} s" for k, v in summary["timings_s"].items())
+    print(f"\nstages: {stages} (training {summary['train_side_by_side']['processes']} runs at a time)")
+    print(f"done in {time.perf_counter() - t0:.0f} s; timings in {Path(cfg.out) / 'demo.json'}")
     return 0
 
 

@@ -1,34 +1,31 @@
 """The data and models behind the report: one dataset, every model x seed, their held-out evaluation.
 
-Each stage is the project's own code (`collect.runner.run`, `train.trainer.run`, `train.evaluate`) and is
-skipped when its output is already in the report directory, so an interrupted report resumes and a
-second `linetracer-report` on the same directory only redoes the analysis.
+Collecting and training are `train.pipeline`'s steps (shared with linetracer-demo); this module says what
+the report collects and trains, and evaluates every run per track. Each stage is skipped when its output
+is already in the report directory, so an interrupted report resumes and a second `linetracer-report`
+on the same directory only redoes the analysis.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-import multiprocessing
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from collect.config import CollectConfig
 from collect.dataset import Dataset
-from collect.runner import run as collect
 from model import build_model
 from report.config import REPORT_VARIANTS, TAU_PRESETS, TRAINED_MODELS, ReportConfig
-from train.checkpoint import CHECKPOINT_NAME, load_checkpoint
 from train.config import TrainConfig
 from train.evaluate import evaluate_model, load_model
-from train.trainer import run as train
+from train.pipeline import QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_dataset, train_all
 
 log = logging.getLogger(__name__)
 
-EVAL_HORIZON = 10
+EVAL_HORIZON = QUICK_HORIZON
 """Open-loop rollout length of the report's evaluation (0.2 s); linetracer-eval goes to 25."""
-EVAL_ROLLOUT_EVERY = 50
+EVAL_ROLLOUT_EVERY = QUICK_ROLLOUT_EVERY
 
 
 @dataclass(frozen=True)
@@ -55,11 +52,9 @@ def run_specs(cfg: ReportConfig) -> list[RunSpec]:
 def collect_data(cfg: ReportConfig) -> tuple[Path, bool]:
     """The report's dataset, and whether this call recorded anything."""
     budget = cfg.budget
-    path = Path(cfg.out) / "data.zarr"
-    summary = collect(CollectConfig(out=str(path), variants=",".join(REPORT_VARIANTS), episodes=budget.episodes,
-                          steps=budget.steps, seed=cfg.data_seed, workers=min(cfg.workers, 2),
-                          progress=cfg.progress))
-    return path, summary["recorded_now"]["episodes"] > 0
+    return collect_dataset(CollectConfig(out=str(Path(cfg.out) / "data.zarr"), variants=",".join(REPORT_VARIANTS),
+                                         episodes=budget.episodes, steps=budget.steps, seed=cfg.data_seed,
+                                         workers=min(cfg.workers, 2), progress=cfg.progress))
 
 
 def _train_config(cfg: ReportConfig, spec: RunSpec, data: Path) -> TrainConfig:
@@ -68,33 +63,15 @@ def _train_config(cfg: ReportConfig, spec: RunSpec, data: Path) -> TrainConfig:
     return TrainConfig(data=data, out=run_dir, steps=budget.train_steps, seed=spec.seed, model=spec.model,
                        preset=spec.preset, batch=budget.batch, window=budget.window,
                        eval_every=max(budget.train_steps // 4, 1), log_every=0, rerun="none", threads=1,
-                       resume=(run_dir / CHECKPOINT_NAME).exists(), progress=False)
-
-
-def _is_done(train_cfg: TrainConfig) -> bool:
-    path = Path(train_cfg.out) / CHECKPOINT_NAME
-    return path.exists() and int(load_checkpoint(path)["step"]) >= train_cfg.steps
-
-
-def _train_one(train_cfg: TrainConfig) -> float:
-    return train(train_cfg).seconds
+                       progress=False)
 
 
 def train_models(cfg: ReportConfig, data: Path) -> tuple[dict[str, Path], bool]:
     """Train what is not trained yet, `cfg.workers` runs side by side; ({run name: run dir}, whether this
     call trained anything)."""
     configs = {spec.name: _train_config(cfg, spec, data) for spec in run_specs(cfg)}
-    todo = [c for c in configs.values() if not _is_done(c)]
-    if todo:
-        log.info("training %d of %d runs, %d at a time", len(todo), len(configs), cfg.workers)
-        if cfg.workers == 1:
-            for c in todo:
-                _train_one(c)
-        else:
-            # spawn: a forked child would inherit this process's torch thread pool.
-            with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-                list(pool.map(_train_one, todo))
-    return {name: Path(c.out) for name, c in configs.items()}, bool(todo)
+    trained = train_all(list(configs.values()), processes=cfg.workers, progress=False)
+    return {name: Path(c.out) for name, c in configs.items()}, bool(trained)
 
 
 def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) -> tuple[dict, bool]:
