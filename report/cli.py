@@ -3,7 +3,8 @@
     linetracer-report --out DIR [--mode quick|full]
 
 collects the dataset, trains MT-AFA-PredNet and the baselines over several seeds, evaluates them, runs the
-analyses of `report/claims.py` and writes DIR/report.md with DIR/figures/*.png. Finished stages are
+analyses of `report/claims.py` and the delay-compensation drives of `report/delay.py`, and writes
+DIR/report.md with DIR/figures/*.png. Finished stages are
 reused when the command runs again on the same DIR.
 """
 
@@ -23,6 +24,7 @@ import tyro
 
 from collect import open_dataset
 from report import claims as claims_module
+from report import delay as delay_module
 from report.context import Context
 from report.config import ReportConfig
 from report.pipeline import collect_data, evaluate_runs, run_specs, train_models
@@ -57,10 +59,11 @@ def run(cfg: ReportConfig) -> dict:
     runs = stage("train", lambda: train_models(cfg, data))
     dataset = open_dataset(data)
     evaluation = stage("evaluate", lambda: evaluate_runs(cfg, dataset, runs))
+    delay = stage("delay", lambda: delay_module.run_delays(cfg, runs))
     timings: dict[str, float] = dict(stages)
-    ctx = Context(cfg, dataset, runs, evaluation, out / "figures")
+    ctx = Context(cfg, dataset, runs, evaluation, out / "figures", delay=delay)
     results = []
-    for make in claims_module.CLAIMS:
+    for make in (*claims_module.CLAIMS, delay_module.delay_compensation):
         t0 = time.perf_counter()
         results.append(make(ctx))
         timings[f"claim {results[-1].number}"] = time.perf_counter() - t0

@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from robot import TRACK_NAMES
+
 # The tracks of the report: the paper's base closed track, its three variants (section 4.2) and the
 # junction track, where only the action tells which way the image will move.
 REPORT_VARIANTS = ("base", "variant1", "variant2", "variant3", "junction")
@@ -29,14 +31,26 @@ class Budget:
     window: int
     analysis_steps: int
     """Steps of each held-out episode that the representation analyses (claims 2-5) run over."""
+    delay_tracks: tuple[str, ...]
+    """Tracks of the delay-compensation drives (section 7)."""
+    delays: tuple[int, ...]
+    """Sensor delays K of section 7 (0, the reference, is always driven)."""
+    delay_laps: int
+    """Laps per drive (0: drive delay_max_steps steps)."""
+    delay_max_steps: int
+    """Most control steps per drive."""
 
 
 BUDGETS = {
     # Every figure and table of the full report in about a minute on 2 cores (README): numbers too small
     # to mean anything.
-    "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150),
-    # The committed report: the default training budget of linetracer-train.
-    "full": Budget(episodes=10, steps=1000, train_steps=3000, batch=16, window=12, analysis_steps=1000),
+    "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150,
+                    delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100),
+    # The committed report: the default training budget of linetracer-train. Delays up to 20: with the
+    # project's controller (a camera look-ahead of 12-20 cm) a delay only starts to cost tracking at about
+    # K = 15 (0.3 s).
+    "full": Budget(episodes=10, steps=1000, train_steps=3000, batch=16, window=12, analysis_steps=1000,
+                   delay_tracks=TRACK_NAMES, delays=(2, 5, 10, 15, 20), delay_laps=1, delay_max_steps=4000),
 }
 
 

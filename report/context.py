@@ -42,6 +42,8 @@ class Context:
     runs: dict[str, Path]
     evaluation: dict
     figure_dir: Path
+    delay: dict = field(default_factory=dict)
+    """The delay-compensation drives of `report.delay.run_delays` (section 7)."""
     _models: dict = field(default_factory=dict)
     _traces: dict = field(default_factory=dict)
 

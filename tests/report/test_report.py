@@ -20,18 +20,22 @@ def quick_report(tmp_path_factory):
 
 def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     text = (quick_report / "report.md").read_text()
-    for number in range(1, 7):
+    for number in range(1, 8):
         assert f"\n## {number}. " in text
     figures = re.findall(r"\]\(figures/([^)]+)\)", text)
     assert len(figures) >= 5
     for name in figures:
         assert (quick_report / "figures" / name).stat().st_size > 1000
     summary = json.loads((quick_report / "report.json").read_text())
-    assert [c["number"] for c in summary["claims"]] == [1, 2, 3, 4, 5, 6]
+    assert [c["number"] for c in summary["claims"]] == [1, 2, 3, 4, 5, 6, 7]
     for claim in summary["claims"]:
         assert claim["verdicts"]
         assert all(v["verdict"] in (HOLDS, FAILS, OPEN) for v in claim["verdicts"])
     assert "Quick mode" in text and "Runtime" in text
+    # Section 7 drives base undelayed, then delayed and compensated at every K of the budget.
+    delay = json.loads((quick_report / "delay.json").read_text())
+    assert [(r["k"], r["mode"]) for r in delay["rows"]] == [(0, "undelayed"), (15, "delayed"), (15, "compensated")]
+    assert "| base | 15 | compensated |" in text and "Recovered fraction" in text
     specs = run_specs(ReportConfig(out=quick_report, mode="quick"))
     assert len(specs) == 3 * 4 + 2
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
@@ -41,11 +45,13 @@ def test_second_run_reuses_data_models_and_evaluation(quick_report):
     runs = sorted((quick_report / "runs").glob("*/checkpoint.pt"))
     before = {p: p.stat().st_mtime_ns for p in runs}
     evaluation = (quick_report / "evaluation.json").stat().st_mtime_ns
+    delay = (quick_report / "delay.json").stat().st_mtime_ns
     stages = json.loads((quick_report / "stage_timings.json").read_text())
-    assert set(stages) == {"collect", "train", "evaluate"} and stages["train"] > 0
+    assert set(stages) == {"collect", "train", "evaluate", "delay"} and stages["train"] > 0
     assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress"]) == 0
     assert {p: p.stat().st_mtime_ns for p in runs} == before
     assert (quick_report / "evaluation.json").stat().st_mtime_ns == evaluation
+    assert (quick_report / "delay.json").stat().st_mtime_ns == delay
     # The skipped stages keep the time of the invocation that did them: the report states the full cost.
     assert json.loads((quick_report / "stage_timings.json").read_text()) == stages
     assert "this invocation, reusing what was there" in (quick_report / "report.md").read_text()
