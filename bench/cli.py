@@ -7,6 +7,8 @@ they print figures and ratios against a baseline measured in the same run.
 import importlib
 import sys
 
+from collect.parsing import EXIT_USAGE, fail
+
 BENCHMARKS = {
     "sim": "bench.sim",
     "env": "bench.env",
@@ -23,8 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in BENCHMARKS:
         known = ", ".join(sorted(BENCHMARKS))
         if argv and argv[0] not in ("-h", "--help"):
-            print(f"linetracer-bench: unknown benchmark {argv[0]!r} (known: {known})", file=sys.stderr)
-            return 2
+            return fail("linetracer-bench", f"unknown benchmark {argv[0]!r} (known: {known})", EXIT_USAGE)
         print(f"usage: linetracer-bench {{{known}}} [flags]   (flags: linetracer-bench WHAT --help)")
         return 0
     module = importlib.import_module(BENCHMARKS[argv[0]])

@@ -15,28 +15,27 @@ import sys
 from collections.abc import Sequence
 
 from collect.config import CollectConfig
-from collect.parsing import parse
+from collect.parsing import EXIT_INTERRUPTED, run_command
 
 PROG = "linetracer-collect"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    cfg = parse(CollectConfig, argv, PROG)
+    return run_command(PROG, CollectConfig, argv, lambda cfg: _collect(cfg, argv))
+
+
+def _collect(cfg: CollectConfig, argv: Sequence[str] | None) -> int:
     logging.basicConfig(level=logging.INFO, format=f"{PROG}: %(message)s")
     from collect.inspect import format_summary
-    from collect.keys import DatasetError
     from collect.runner import CollectInterrupted, run
 
-    try:
+    try:  # a bad path or a corrupt store (DatasetError) exits 2, a full disk 1: run_command's convention
         summary = run(cfg)
-    except (DatasetError, OSError) as err:  # a bad path, a corrupt store, a full disk: not our bug
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
     except KeyboardInterrupt as err:  # Ctrl-C: what is committed stays; 130 = 128 + SIGINT
         done = f"{err}" if isinstance(err, CollectInterrupted) else "committed episodes are kept"
         again = shlex.join([PROG, *(sys.argv[1:] if argv is None else argv)])
         print(f"{PROG}: interrupted: {done}; run the same command to resume: {again}", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
     now = summary["recorded_now"]
     rate = now["frames"] / now["seconds"] if now["seconds"] > 0 else 0.0
     print(format_summary(summary))

@@ -6,7 +6,6 @@ the ranges of what its tracks draw (line width, dashes, tightest turn, forks, cr
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -15,7 +14,7 @@ import numpy as np
 import tyro
 
 from collect import keys
-from collect.parsing import parse
+from collect.parsing import run_command
 
 if TYPE_CHECKING:  # the command imports the reader (and zarr) only once its flags parse
     from collect.dataset import Dataset
@@ -150,16 +149,12 @@ def run(cfg: InspectConfig) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    cfg = parse(InspectConfig, argv, PROG)
-    from collect.keys import DatasetError
+    return run_command(PROG, InspectConfig, argv, _print_summary)
 
-    try:
-        summary = run(cfg)
-    except DatasetError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+
+def _print_summary(cfg: InspectConfig) -> None:
+    summary = run(cfg)
     print(json.dumps(summary, indent=2) if cfg.json else format_summary(summary))
-    return 0
 
 
 if __name__ == "__main__":

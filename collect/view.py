@@ -8,7 +8,6 @@ in 2D, laid out by `viz.dataset_view.dataset_blueprint`. The default sink writes
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,11 +16,11 @@ import tyro
 
 from collect import keys
 from collect.dataset import open_dataset
-from collect.keys import DatasetError
 from collect.store import is_url
-from collect.parsing import parse
+from collect.parsing import run_command
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode
+from viz.flags import RerunFlag
 from viz.sink import open_recording
 
 PROG = "linetracer-viz"
@@ -37,7 +36,7 @@ class ViewConfig:
     """Dataset (zarr store) written by linetracer-collect."""
     episode: int = 0
     """Episode index (see linetracer-inspect for what each one is)."""
-    rerun: str = "file"
+    rerun: RerunFlag = "file"
     """Rerun sink: file [PATH] (default PATH.episode<I>.rrd next to the dataset, or in the current directory
     for a URL), spawn, connect [ADDR]."""
 
@@ -72,15 +71,13 @@ def run(cfg: ViewConfig) -> Path | None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = parse(ViewConfig, argv, PROG)
-    try:
-        written = run(cfg)
-    except (DatasetError, ValueError) as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+    return run_command(PROG, ViewConfig, argv, _view)
+
+
+def _view(cfg: ViewConfig) -> None:
+    written = run(cfg)
     if written is not None:
         print(f"wrote {written}; open it with: rerun {written}")
-    return 0
 
 
 if __name__ == "__main__":

@@ -15,13 +15,12 @@ from __future__ import annotations
 import json
 import logging
 import math
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
-import tyro
 
+from collect.parsing import run_command
 from envs import LineTracerEnv
 from live.config import LiveConfig, LiveError
 from live.gui import GuiOverlay
@@ -98,7 +97,7 @@ def _finite(value):
 def run(cfg: LiveConfig) -> dict:
     """Drive as `cfg` says; returns what metrics.json holds."""
     cfg.validate()
-    sink_spec = parse_sink(cfg.sink)
+    sink_spec = parse_sink(cfg.rerun)
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
     env = make_env(cfg)
@@ -176,18 +175,16 @@ def summary_lines(metrics: dict) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(LiveConfig, args=argv, description=LiveConfig.__doc__)
+    return run_command(APPLICATION_ID, LiveConfig, argv, _run_and_print)
+
+
+def _run_and_print(cfg: LiveConfig) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        metrics = run(cfg)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"linetracer-run: {err}", file=sys.stderr)
-        return 2
+    metrics = run(cfg)
     for line in summary_lines(metrics):
         print(line)
     written = [str(Path(cfg.out) / METRICS_NAME)] + ([metrics["rerun"]] if metrics["rerun"] else [])
     print("wrote " + ", ".join(written))
-    return 0
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from live.loop import ROLLOUT_FEEDS
 from robot.tracks import check_track_spec
+from viz.flags import RerunFlag
 
 # 1 s. With --compensate a delay of K costs K model steps per control step; the delayed controller loses
 # the line from K = 15 on (linetracer-bench live delay), so longer delays only measure its failure.
@@ -66,7 +67,7 @@ class LiveConfig:
     error 0.033 soft vs 0.019 binary at K = 10 on base, with a 2000-step mtafa)."""
     lost_line_timeout_s: float = 1.0
     """The run ends once the line has been out of sight this long (the env's termination)."""
-    rerun: tuple[str, ...] = ("file",)
+    rerun: RerunFlag = "file"
     """Rerun sink: file (DIR/live.rrd), file PATH, spawn, connect [ADDR], none; spawn and connect also
     write DIR/live.rrd."""
     representation_every: int = 100
@@ -115,10 +116,6 @@ class LiveConfig:
         if self.gui and sys.platform.startswith("linux") and not os.environ.get("DISPLAY"):
             # PyBullet ends the whole process when its GUI finds no X server: refuse first.
             raise LiveError("--gui opens PyBullet's window, which needs a display (DISPLAY is unset)")
-
-    @property
-    def sink(self) -> str:
-        return " ".join(self.rerun)
 
     def to_dict(self) -> dict:
         return {k: [str(v) for v in value] if isinstance(value, tuple) else

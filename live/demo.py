@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
 
 from collect.config import CollectConfig
+from collect.parsing import run_command
 from live.cli import run as run_live
 from live.config import LiveConfig
 from train.config import TrainConfig
@@ -125,14 +124,13 @@ def run(cfg: DemoConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(DemoConfig, args=argv, prog=PROG, description=DemoConfig.__doc__)
+    return run_command(PROG, DemoConfig, argv, _demo)
+
+
+def _demo(cfg: DemoConfig) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     t0 = time.perf_counter()
-    try:
-        summary = run(cfg)
-    except ValueError as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+    summary = run(cfg)
     print()
     print(markdown_table(summary["report"]), end="")
     live = summary["live"]

@@ -3,14 +3,15 @@ was measured (laps, tracking error, line losses, how fast the camera frames chan
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
+from typing import Annotated
+
 import tyro
 
-from robot.controller import ControllerConfig
+from robot.command import run_command
+from robot.controller import controller_config
 from robot.drive import drive
 from robot.sim import SimConfig
-from robot.track import TrackError
 from robot.tracks import resolve_track
 
 
@@ -24,11 +25,14 @@ class SimCommand:
     """Control steps of 0.02 s to drive (2000 = 40 s, about one lap of the base track)."""
     seed: int = 0
     """Seed of the controller's exploration noise and branch choices, and of the random and procedural tracks."""
-    exploration: bool = True
-    """Exploration perturbations of the wheel commands (off: pure line following)."""
+    explore: Annotated[bool, tyro.conf.arg(aliases=("--exploration",))] = True
+    """Exploration perturbations of the wheel commands (off: pure line following). `--exploration`, the
+    old spelling, still works."""
     gui: bool = False
     """Open PyBullet's window."""
 
+
+PROG = "linetracer-sim"
 
 
 def run(cmd: SimCommand) -> list[str]:
@@ -36,20 +40,12 @@ def run(cmd: SimCommand) -> list[str]:
     if cmd.steps < 1:
         raise ValueError(f"--steps must be >= 1, got {cmd.steps}")
     track = resolve_track(cmd.track, seed=cmd.seed)
-    controller = ControllerConfig() if cmd.exploration else ControllerConfig().without_noise()
-    report = drive(track, cmd.steps, cmd.seed, SimConfig(gui=cmd.gui), controller)
+    report = drive(track, cmd.steps, cmd.seed, SimConfig(gui=cmd.gui), controller_config(cmd.explore))
     return report.lines()
 
 
 def main(argv: list[str] | None = None) -> int:
-    try:
-        cmd = tyro.cli(SimCommand, args=argv)
-        for line in run(cmd):
-            print(line)
-    except (TrackError, ValueError) as err:
-        print(f"linetracer-sim: {err}", file=sys.stderr)
-        return 2
-    return 0
+    return run_command(PROG, SimCommand, argv, lambda cmd: print(*run(cmd), sep="\n"))
 
 
 if __name__ == "__main__":

@@ -3,21 +3,20 @@ print a summary and write a PNG of the floor with the start pose, regions and ju
 
 from __future__ import annotations
 
-import contextlib
-import io
 import math
-import sys
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
 import tyro
 
+from robot.command import run_command
 from robot.family import FamilyConfig, turn_radii_m
 from robot.floor import write_png
 from robot.track import Track, TrackError, check_floor_size, rasterize
 from robot.tracks import resolve_track
 
+PROG = "linetracer-track"
 # Preview raster: 1 cm cells keep a 10 m floor at 1000 px; the PNG is at most this many px a side.
 PREVIEW_RES_M = 0.01
 MAX_PREVIEW_PX = 2000
@@ -130,35 +129,13 @@ def run(cfg: TrackCommand) -> list[str]:
     return lines
 
 
-def _parse(argv: list[str] | None) -> TrackCommand:
-    """tyro's parse of `argv`. A value a nested config refuses (`--family.width-m 0.5 0.6`: FamilyConfig
-    raises in `__post_init__` while tyro builds it) tyro reports in a box of its own and exits 2; here
-    that ValueError is raised instead, for `main` to print as one line like every other error."""
-    captured = io.StringIO()
-    try:
-        with contextlib.redirect_stderr(captured):
-            cfg = tyro.cli(TrackCommand, args=argv)
-    except SystemExit as stop:
-        error = stop.__context__  # tyro exits while handling its wrapper of the config's ValueError
-        while error is not None and not isinstance(error, ValueError):
-            error = error.__context__
-        if stop.code not in (0, None) and error is not None:
-            raise error from None
-        sys.stderr.write(captured.getvalue())  # other parse errors: tyro's own message
-        raise
-    sys.stderr.write(captured.getvalue())
-    return cfg
-
-
 def main(argv: list[str] | None = None) -> int:
-    try:
-        cfg = _parse(argv)
-        for line in run(cfg):
-            print(line)
-    except (TrackError, ValueError, OSError) as err:
-        print(f"linetracer-track: {err}".replace("\n", " "), file=sys.stderr)
-        return 2
-    return 0
+    return run_command(PROG, TrackCommand, argv, _print_run)
+
+
+def _print_run(cfg: TrackCommand) -> None:
+    for line in run(cfg):
+        print(line)
 
 
 if __name__ == "__main__":

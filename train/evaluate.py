@@ -10,17 +10,16 @@ from __future__ import annotations
 
 import json
 import logging
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-import tyro
 
 from collect import keys, open_dataset
 from collect.dataset import Dataset
+from collect.parsing import run_command
 from model import ModelConfig, build_model
 from train.activity import has_layers, layer_activity
 from train.checkpoint import load_checkpoint
@@ -305,16 +304,14 @@ def run(cfg: EvalConfig) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(EvalConfig, args=argv, description=EvalConfig.__doc__)
+    return run_command("linetracer-eval", EvalConfig, argv, _evaluate)
+
+
+def _evaluate(cfg: EvalConfig) -> None:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        report = run(cfg)
-    except ValueError as err:
-        print(f"linetracer-eval: {err}", file=sys.stderr)
-        return 2
+    report = run(cfg)
     print(markdown_table(report), end="")
     print(f"wrote {cfg.out} and {Path(cfg.out).with_suffix('.md')}")
-    return 0
 
 
 if __name__ == "__main__":

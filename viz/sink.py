@@ -5,7 +5,7 @@ dataset view can be open in one process. A file sink writes `PATH` and, beside i
 the rerun-sdk version that wrote it: .rrd files are not stable across Rerun versions, and
 `pyproject.toml` pins the minor version for that reason.
 
-CLI spellings (`--rerun ...`), parsed by `parse_sink`:
+CLI spellings (`--rerun ...`, the type `viz.flags.RerunFlag`), parsed by `parse_sink`:
 
 | spec | effect |
 |---|---|
@@ -29,6 +29,7 @@ import re
 import shutil
 import subprocess
 import sys
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -60,9 +61,11 @@ class SinkSpec:
             raise ValueError(f"SinkSpec.target must be empty for {self.kind!r}, got {self.target!r}")
 
 
-def parse_sink(text: str) -> SinkSpec:
-    """`file`, `file PATH`, `spawn`, `connect`, `connect ADDR` or `none`; a one-line ValueError otherwise."""
-    words = text.split()
+def parse_sink(text: str | Sequence[str]) -> SinkSpec:
+    """`file`, `file PATH`, `spawn`, `connect`, `connect ADDR` or `none`, as one string or its words; a
+    one-line ValueError otherwise."""
+    words = text.split() if isinstance(text, str) else [word for part in text for word in part.split()]
+    text = " ".join(words)
     if not words or words[0] not in SINK_KINDS:
         raise ValueError(f"--rerun must be one of: file [PATH], spawn, connect [ADDR], none; got {text!r}")
     kind, rest = words[0], words[1:]
@@ -117,7 +120,7 @@ class RerunSink:
 
 def open_recording(
     application_id: str,
-    sink: SinkSpec | str = "file",
+    sink: SinkSpec | str | Sequence[str] = "file",
     path: Path | str | None = None,
     blueprint: rrb.Blueprint | None = None,
     recording_id: str | None = None,
@@ -129,7 +132,7 @@ def open_recording(
     and `connect`. `recording_id`: give a resumed run the id of the first part, and the viewer shows
     the parts (separate files) as one recording. `name`: shown in the viewer's recording list.
     """
-    spec = parse_sink(sink) if isinstance(sink, str) else sink
+    spec = sink if isinstance(sink, SinkSpec) else parse_sink(sink)
     if spec.kind == "none":
         return RerunSink(None, None)
     if spec.kind == "file" and spec.target is not None:

@@ -212,9 +212,7 @@ def test_random_episodes_get_their_own_tracks(reference):
     (["--bogus"], "Unrecognized options: --bogus"),
 ])
 def test_bad_flags_are_one_line_errors(tmp_path, capsys, args, expected):
-    with pytest.raises(SystemExit) as exc:
-        collect_main(["--out", str(tmp_path / "x"), *args])
-    assert exc.value.code == 2
+    assert collect_main(["--out", str(tmp_path / "x"), *args]) == 2
     lines = _error_lines(capsys.readouterr().err)
     assert len(lines) == 1 and lines[0].startswith("linetracer-collect: error: ") and expected in lines[0]
     assert not (tmp_path / "x").exists()
@@ -224,7 +222,7 @@ def test_another_config_at_the_path_is_refused_naming_the_difference(fake_datase
     before = sorted((p, p.stat().st_mtime_ns) for p in fake_dataset.rglob("*"))
     code = collect_main(["--out", str(fake_dataset), "--variants", "base,junction,random", "--episodes", "3",
                          "--steps", "40", "--seed", "6", "--no-progress"])
-    assert code == 1
+    assert code == 2
     lines = _error_lines(capsys.readouterr().err)
     assert len(lines) == 1 and "seed: 5 in the dataset, 6 requested" in lines[0] and "--overwrite" in lines[0]
     assert sorted((p, p.stat().st_mtime_ns) for p in fake_dataset.rglob("*")) == before
@@ -235,7 +233,7 @@ def test_inspect_errors_are_one_line_in_a_subprocess(fake_dataset, tmp_path):
     for path, expected in ((tmp_path / "missing", "does not exist"), (fake_dataset, "meta/seed is unreadable")):
         proc = subprocess.run([sys.executable, "-m", "collect.inspect", str(path)], capture_output=True, text=True,
                               timeout=60)
-        assert proc.returncode == 1
+        assert proc.returncode == 2
         lines = _error_lines(proc.stderr)
         assert len(lines) == 1 and lines[0].startswith(f"linetracer-inspect: error: {path}") and expected in lines[0]
         assert "Traceback" not in proc.stderr
@@ -244,7 +242,7 @@ def test_inspect_errors_are_one_line_in_a_subprocess(fake_dataset, tmp_path):
 def test_collect_on_a_corrupt_store_is_one_line_and_touches_nothing(fake_dataset, capsys):
     (fake_dataset / "zarr.json").write_text("garbage")
     code = collect_main(["--out", str(fake_dataset), "--no-progress"])
-    assert code == 1
+    assert code == 2
     lines = _error_lines(capsys.readouterr().err)
     assert len(lines) == 1 and "corrupt store, unreadable root metadata" in lines[0]
     assert (fake_dataset / "zarr.json").read_text() == "garbage"

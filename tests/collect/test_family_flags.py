@@ -15,9 +15,7 @@ BAD = ["--out", "unused.zarr", "--variants", "procedural", "--family.width-m", "
 
 
 def test_a_refused_family_value_is_one_line_naming_the_field(capsys):
-    with pytest.raises(SystemExit) as stop:
-        main(BAD)
-    assert stop.value.code == 2
+    assert main(BAD) == 2
     err = capsys.readouterr().err
     assert err.startswith("linetracer-collect: error:") and err.count("\n") == 1, err
     assert "FamilyConfig.width_m must be" in err and "(0.001, 0.02)" in err

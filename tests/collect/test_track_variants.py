@@ -105,7 +105,7 @@ def test_a_changed_track_file_is_refused_on_resume_and_append(json_dataset, tmp_
     _narrow_stadium(edited, width_m=0.02)
     before = _tree_state(copy)
     for extra in ([], ["--append"]):
-        assert collect_main(_args(copy, f"base,{edited},junction", 3, *extra)) == 1
+        assert collect_main(_args(copy, f"base,{edited},junction", 3, *extra)) == 2
         lines = _error_lines(capsys.readouterr().err)
         assert len(lines) == 1 and "track file of variant 'narrow' changed" in lines[0], lines
     assert _tree_state(copy) == before
@@ -132,14 +132,11 @@ def test_bad_track_files_are_one_line_errors_before_anything_is_written(tmp_path
     ]
     out = tmp_path / "x.zarr"
     for variants, expected in cases:
-        with pytest.raises(SystemExit) as exc:
-            collect_main(_args(out, variants))
-        assert exc.value.code == 2
+        assert collect_main(_args(out, variants)) == 2
         lines = _error_lines(capsys.readouterr().err)
         assert len(lines) == 1 and lines[0].startswith("linetracer-collect: error: ") and expected in lines[0], lines
-    with pytest.raises(SystemExit) as exc:
-        collect_main(_args(out, "base", 2, "--family.width-m", "0.02", "0.02"))
-    assert exc.value.code == 2 and "no procedural variant" in capsys.readouterr().err
+    assert collect_main(_args(out, "base", 2, "--family.width-m", "0.02", "0.02")) == 2
+    assert "no procedural variant" in capsys.readouterr().err
     assert not out.exists()
 
 

@@ -12,6 +12,6 @@ def test_linetracer_viz_writes_a_verified_recording(tiny_dataset, tmp_path, caps
 
 
 def test_linetracer_viz_bad_episode_is_one_line(tiny_dataset, capsys):
-    assert main([str(tiny_dataset), "--episode", "99"]) == 1
+    assert main([str(tiny_dataset), "--episode", "99"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--episode" in err[0]

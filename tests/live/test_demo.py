@@ -21,5 +21,5 @@ def test_demo_runs_the_whole_pipeline_on_a_tiny_budget(tmp_path, capsys):
 
 
 def test_demo_refuses_too_few_episodes(capsys):
-    assert main(["--episodes", "1"]) == 1
+    assert main(["--episodes", "1"]) == 2
     assert "--episodes" in capsys.readouterr().err

@@ -34,7 +34,7 @@ def test_family_flags_and_check(capsys):
 def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     assert main(["--track", "nope"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("linetracer-track: unknown track") and err.count("\n") == 1
+    assert err.startswith("linetracer-track: error: unknown track") and err.count("\n") == 1
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"lines": [{"points": [[0, 0], [1e9, 0]]}]}))
     assert main(["--track", str(bad), "--check"]) == 2
@@ -46,13 +46,12 @@ def test_bad_family_value_is_one_line_and_exit_2(capsys):
     # FamilyConfig refuses it while tyro parses (tyro would draw its box): one line, the field named.
     assert main(["--track", "procedural", "--family.width-m", "0.5", "0.6"]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("linetracer-track: FamilyConfig.width_m must be") and err.count("\n") == 1, err
+    assert err.startswith("linetracer-track: error: FamilyConfig.width_m must be") and err.count("\n") == 1, err
     assert main(["--family.concave-probability", "2"]) == 2
-    assert capsys.readouterr().err.startswith("linetracer-track: FamilyConfig.concave_probability must be")
-    # A flag tyro itself refuses still gets tyro's message and exit status.
-    with pytest.raises(SystemExit) as stop:
-        main(["--no-such-flag"])
-    assert stop.value.code == 2 and "no-such-flag" in capsys.readouterr().err
+    assert capsys.readouterr().err.startswith("linetracer-track: error: FamilyConfig.concave_probability must be")
+    # A flag tyro itself refuses: tyro's message, as one line, and exit status 2.
+    assert main(["--no-such-flag"]) == 2
+    assert capsys.readouterr().err == "linetracer-track: error: Unrecognized options: --no-such-flag\n"
 
 
 def test_the_command_prints_a_bad_family_value_as_one_line():
@@ -60,4 +59,4 @@ def test_the_command_prints_a_bad_family_value_as_one_line():
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     lines = [ln for ln in done.stderr.splitlines() if not ln.startswith("pybullet build time")]
-    assert len(lines) == 1 and lines[0].startswith("linetracer-track: FamilyConfig.forks must be"), done.stderr
+    assert len(lines) == 1 and lines[0].startswith("linetracer-track: error: FamilyConfig.forks must be"), done.stderr

@@ -1,0 +1,111 @@
+"""Every `linetracer-*` command keeps one convention (robot/command.py, README "Exit codes"): a usage error
+(a bad flag, a missing input, an impossible value) is exit status 2 and one stderr line `PROG: error: ...`;
+a failure at run time is 1, Ctrl-C 130; the shared flags (`--explore`, `--rerun`) parse alike."""
+
+from __future__ import annotations
+
+import importlib
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from robot.command import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, parse, run_command
+
+ROOT = Path(__file__).resolve().parent.parent
+SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
+
+
+def _usage_errors(tmp: Path) -> dict[str, list[list[str]]]:
+    """Per command: argument lists that must each be a usage error (the first a bad flag)."""
+    missing = str(tmp / "missing")
+    return {
+        "linetracer-sim": [["--no-such-flag"], ["--track", f"{missing}.json"], ["--steps", "0"]],
+        "linetracer-track": [["--no-such-flag"], ["--track", f"{missing}.json", "--check"]],
+        "linetracer-bench": [["no-such-benchmark"]],
+        "linetracer-collect": [["--no-such-flag"], ["--out", str(tmp / "c.zarr"), "--variants", f"{missing}.json"]],
+        "linetracer-inspect": [["--no-such-flag"], [f"{missing}.zarr"]],
+        "linetracer-viz": [["--no-such-flag"], [f"{missing}.zarr"]],
+        "linetracer-run": [["--no-such-flag"], ["--out", str(tmp / "r"), "--checkpoint", missing, "--no-progress"],
+                           ["--out", str(tmp / "r"), "--rerun", "nowhere"]],
+        "linetracer-train": [["--no-such-flag"], ["--data", f"{missing}.zarr", "--out", str(tmp / "t")]],
+        "linetracer-eval": [["--no-such-flag"],
+                            ["--checkpoint", missing, "--data", f"{missing}.zarr", "--out", str(tmp / "e.json")]],
+        "linetracer-demo": [["--no-such-flag"], ["--out", str(tmp / "d"), "--episodes", "1"]],
+        "linetracer-report": [["--no-such-flag"], ["--out", str(tmp / "p"), "--mode", "huge"]],
+    }
+
+
+def _main(command: str):
+    module, _, name = SCRIPTS[command].partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def test_every_command_is_covered(tmp_path):
+    assert set(_usage_errors(tmp_path)) == set(SCRIPTS)
+
+
+@pytest.mark.parametrize("command", sorted(SCRIPTS))
+def test_a_usage_error_is_exit_2_and_one_line_naming_the_command(command, tmp_path, capsys):
+    for argv in _usage_errors(tmp_path)[command]:
+        assert _main(command)(argv) == EXIT_USAGE, argv
+        lines = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith(f"{command}: error: "), (argv, lines)
+        assert "Traceback" not in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
+
+
+def test_run_time_failures_and_ctrl_c(capsys):
+    from robot.cli import SimCommand
+
+    def diverge(cfg):
+        raise RuntimeError("loss is nan at step 3\n(lower --lr)")
+
+    def interrupt(cfg):
+        raise KeyboardInterrupt
+
+    assert run_command("linetracer-x", SimCommand, [], diverge) == EXIT_FAILURE
+    assert capsys.readouterr().err == "linetracer-x: error: loss is nan at step 3 (lower --lr)\n"
+    assert run_command("linetracer-x", SimCommand, [], interrupt) == EXIT_INTERRUPTED
+    assert capsys.readouterr().err == "linetracer-x: interrupted\n"
+    assert run_command("linetracer-x", SimCommand, ["--help"], diverge) == 0
+    assert "usage" in capsys.readouterr().out
+
+
+def test_explore_is_one_flag_and_exploration_its_old_spelling():
+    from collect.config import CollectConfig
+    from live.config import LiveConfig
+    from robot.cli import SimCommand
+
+    assert parse(SimCommand, ["--no-explore"], "sim").explore is False
+    assert parse(SimCommand, ["--no-exploration"], "sim").explore is False
+    assert parse(SimCommand, ["--exploration"], "sim").explore is True
+    assert parse(LiveConfig, ["--explore"], "run").explore is True
+    assert "explore" in {f for f in CollectConfig.__dataclass_fields__}
+
+
+@pytest.mark.parametrize("argv, sink", [
+    ([], "file"), (["--rerun", "none"], "none"), (["--rerun", "file", "x.rrd"], "file x.rrd"),
+    (["--rerun", "file x.rrd"], "file x.rrd"), (["--rerun", "connect", "127.0.0.1:9876"], "connect 127.0.0.1:9876"),
+    (["--rerun", "connect 127.0.0.1:9876"], "connect 127.0.0.1:9876"), (["--rerun", "spawn"], "spawn"),
+])
+def test_rerun_is_one_type_in_train_run_and_viz(argv, sink):
+    from collect.view import ViewConfig
+    from live.config import LiveConfig
+    from train.config import TrainConfig
+    from viz.sink import parse_sink
+
+    assert parse(TrainConfig, ["--data", "d.zarr", "--out", "o", *argv], "train").rerun == sink
+    assert parse(LiveConfig, argv, "run").rerun == sink
+    assert parse(ViewConfig, ["d.zarr", *argv], "viz").rerun == sink
+    assert parse_sink(sink) == parse_sink(sink.split())  # the old tuple form still parses
+
+
+def test_a_bad_rerun_sink_is_refused_while_parsing(capsys):
+    from train.config import TrainConfig
+
+    with pytest.raises(SystemExit) as stop:
+        parse(TrainConfig, ["--data", "d.zarr", "--out", "o", "--rerun", "spawn", "now"], "linetracer-train")
+    assert stop.value.code == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.startswith("linetracer-train: error: ") and "--rerun spawn takes no argument" in err
