@@ -21,6 +21,7 @@ from viz.training_view import TrainingView, training_blueprint
 APPLICATION_ID = "linetracer-train"
 
 
+@torch.no_grad()  # the initial state's prediction comes from trained parameters: numpy needs it detached
 def sequence_internals(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> dict:
     """Step one window (1, T, 1, H, W) through `model` and collect its internals as numpy, lined up
     with the frames: predictions[t] predicts frames[t] (the step API's output at t - 1), as in the
