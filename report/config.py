@@ -68,7 +68,8 @@ class ReportConfig:
     data_seed: int = 0
     """Seed of the collection."""
     workers: int = 2
-    """Training processes run side by side (one torch thread each)."""
+    """Training processes run side by side (one torch thread each), and as many linetracer-run drives of
+    section 7 at a time."""
     progress: bool = True
     """Progress bars."""
 
