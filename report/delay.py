@@ -116,9 +116,10 @@ def delay_compensation(ctx: Context) -> Claim:
                   "`linetracer-bench live delay`). With the camera K steps late, the controller steering from "
                   f"the model's K-step open-loop prediction recovers at least {GOAL_RECOVERED:.0%} of the "
                   "tracking quality the delay costs.")
-    claim.body += [f"{setup['run']} (step {setup['step']}) online; {setup['laps']} lap(s) per drive (at most "
-                   f"{setup['max_steps']} steps), controller without exploration noise, rollouts fed binarised "
-                   "predictions.", "",
+    length = (f"{setup['laps']} lap(s) per drive (at most {setup['max_steps']} steps)" if setup["laps"] else
+              f"{setup['max_steps']} steps per drive")
+    claim.body += [f"{setup['run']} (step {setup['step']}) online; {length}, controller without exploration noise, "
+                   "rollouts fed binarised predictions.", "",
                    "| track | K | mode | cross-track mean cm | line losses per lap | laps driven | ended early | "
                    "delayed-frame MSE vs current | policy-frame MSE vs current |",
                    "|---|---:|---|---:|---:|---:|---|---:|---:|"]
