@@ -29,9 +29,9 @@ from live.cli import run as live_run
 from live.config import LiveConfig
 from robot import Line, Track
 
-# Procedural-family seeds for the suite: the shipped model's data drew its seeds from the collection's
-# SeedSequence (uint32 draws); these small ones are not among them (checked by `unseen_seeds`).
-PROCEDURAL_SEEDS = (11, 12)
+# Procedural-family seeds for the suite. A collection draws each episode's track seed from a SeedSequence
+# (uniform uint32), so a dataset holds these small ones only by a 1-in-10^9 chance; `--data` checks it.
+PROCEDURAL_SEEDS = (11, 12, 13)
 GOAL_SOFT_RATIO = 0.5
 _STEP_M = 0.01
 
@@ -109,17 +109,19 @@ class GeneraliseConfig:
     """Also drive procedural-family tracks of seeds PROCEDURAL_SEEDS."""
     tracks: str = ""
     """Comma-separated .json tracks to drive instead of the built-in suite (another suite of these kinds)."""
+    data: str = ""
+    """The model's training dataset: refuse procedural seeds it holds (they would not be unseen)."""
 
 
 def _row(name: str, metrics: dict) -> dict:
     model = metrics["model"]
-    copy_soft, copy_binary = model["copy_last_mse"], model["copy_last_mse"]
+    copy_last = model["copy_last_mse"]  # a binary guess: its soft and binarised errors are the same
     soft, binary = model["mse_soft"], model["mse_binary"]
     return {
         "track": name, "steps": metrics["steps"], "line_losses": metrics["line_losses"],
-        "laps_driven": metrics["laps_driven"], "mse_soft": soft, "mse_binary": binary, "copy_last_mse": copy_soft,
-        "ratio_soft": soft / copy_soft if copy_soft else math.nan,
-        "ratio_binary": binary / copy_binary if copy_binary else math.nan,
+        "laps_driven": metrics["laps_driven"], "mse_soft": soft, "mse_binary": binary, "copy_last_mse": copy_last,
+        "ratio_soft": soft / copy_last if copy_last else math.nan,
+        "ratio_binary": binary / copy_last if copy_last else math.nan,
     }
 
 
@@ -136,6 +138,15 @@ def markdown(rows: list[dict], checkpoint: str) -> str:
     lines += ["", f"Worst soft ratio {worst['ratio_soft']:.3f} ({worst['track']}); goal <= {GOAL_SOFT_RATIO} on every "
               f"track: {'met' if all(r['ratio_soft'] <= GOAL_SOFT_RATIO and r['ratio_binary'] < 1 for r in rows) else 'not met'}."]
     return "\n".join(lines) + "\n"
+
+
+def _check_unseen(data: str, seeds: tuple[int, ...]) -> None:
+    from collect import keys, open_dataset
+
+    dataset = open_dataset(data)
+    seen = sorted(set(int(s) for s in dataset.meta[keys.TRACK_SEED]) & set(seeds))
+    if seen:
+        raise ValueError(f"{data} holds procedural track seeds {seen} of the suite: they are not unseen")
 
 
 def run(cfg: GeneraliseConfig) -> list[dict]:
@@ -155,9 +166,11 @@ def run(cfg: GeneraliseConfig) -> list[dict]:
             path.write_text(json.dumps(track.to_dict()))
             entries.append((track.name, str(path), 0))
         if cfg.procedural:
+            if cfg.data:
+                _check_unseen(cfg.data, PROCEDURAL_SEEDS)
             entries += [(f"procedural_seed{seed}", "procedural", seed) for seed in PROCEDURAL_SEEDS]
     rows = []
-    base = LiveConfig(out=out, checkpoint=cfg.checkpoint, steps=cfg.steps, seed=cfg.seed, rerun=("none",),
+    base = LiveConfig(out=out, checkpoint=cfg.checkpoint, steps=cfg.steps, seed=cfg.seed, rerun="none",
                       progress=False, representation_every=0)
     for name, track, track_seed in entries:
         t0 = time.perf_counter()

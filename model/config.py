@@ -71,6 +71,12 @@ class ModelConfig:
     drifts below what the sparse errors (a pixel changes on ~1.5% of the steps) can overcome is dead for
     good: 12% of layer 3's channels at initialisation, 25-50% after training (RECIPE.md). Checkpoints
     written before this field existed load with True, as they were trained."""
+    unit_norm_targets: bool = True
+    """Whether each target convolution's filters (one per output channel of Eq 6) are used at unit L2 norm
+    (w / |w|, a weight normalisation without a learned gain). With detached targets nothing in the loss holds
+    their scale, and it drifted up: layer 3's mean error grew from 0.03 to 0.4 over 8000 steps while the
+    next-frame error stalled (RECIPE.md). At unit norm a target is as large as the errors below it.
+    Checkpoints written before this field existed load with False, as they were trained."""
     lstm_hidden: int = 128
     """Hidden size of the LSTM baselines."""
     convlstm_channels: int = 35
@@ -113,6 +119,7 @@ class ModelConfig:
                  "must be >= 1")
         _require(isinstance(self.detach_targets, bool), "detach_targets", self.detach_targets, "must be a bool")
         _require(isinstance(self.target_bias, bool), "target_bias", self.target_bias, "must be a bool")
+        _require(isinstance(self.unit_norm_targets, bool), "unit_norm_targets", self.unit_norm_targets, "must be a bool")
         _require(_is_int(self.convlstm_channels) and self.convlstm_channels >= 1, "convlstm_channels",
                  self.convlstm_channels, "must be >= 1")
 
@@ -139,6 +146,7 @@ class ModelConfig:
         values = {key: tuple(value) if isinstance(value, list) else value for key, value in data.items()}
         # Written before the field existed: those models were built, and trained, with biased targets.
         values.setdefault("target_bias", True)
+        values.setdefault("unit_norm_targets", False)
         return cls(**values)
 
 
@@ -158,4 +166,6 @@ PRESETS: dict[str, ModelConfig] = {
     "figures": ModelConfig(taus=(1.0, 1.3, 2.0)),
     # Every layer a plain ConvLSTM: the multiple-time-scale ablation.
     "tau1": ModelConfig(taus=(1.0, 1.0, 1.0)),
+    # Table 1 with twice the channels in every layer (about 4x the parameters): the capacity lever.
+    "wide": ModelConfig(target_channels=(1, 8, 16), unit_channels=(8, 16, 16)),
 }

@@ -28,7 +28,16 @@ The initial state is all zeros, so predictions[:, 0] = X^_1 of R_1 = 0, which th
 
 Loss, as in PredNet (Lotter et al. 2017): sum_t w_t sum_l lambda_l mean(E_l(t)), with w_0 = 0 and equal w_t
 after, lambda_l = ModelConfig.layer_loss_weights; by default (ModelConfig.pixel_loss = "squared") the frame
-layer's term is the mean of the squared error units instead, the next-frame MSE.
+layer's term is the mean of the squared error units instead, the next-frame MSE. The paper states no loss
+(Algorithm 1 only iterates "while error > threshold"). Two choices keep the upper layers alive, where
+PredNet's loss let them collapse to constants (ModelConfig.detach_targets, target_bias; RECIPE.md):
+an upper layer's term treats its target X_l as a constant (its gradient trains the prediction X^_l to
+follow the target, and the target convolution learns only through what its errors do above and for the
+pixel loss), and the target convolutions of Eq 6 have no bias, so X_l is zero where the errors below are,
+and unit-norm filters, so that the targets' scale, which the loss no longer holds, stays that of the errors.
+
+State across chunks: `forward(frames, actions, state)` continues from the `SequenceOutput.state` of a chunk
+that ended at frames[:, 0], so training can run whole episodes in chunks (truncated BPTT, train/streams.py).
 """
 
 from typing import NamedTuple
@@ -171,8 +180,11 @@ class MTAFAPredNet(nn.Module):
         for l in range(1, self.config.num_layers):
             # F.conv2d on the modules' weights skips nn.Module.__call__: a tenth of the online step on CPU.
             conv = self.target_convs[l - 1]
+            weight = conv.weight
+            if self.config.unit_norm_targets:  # (C_l, 2 C_{l-1}, k, k), each output channel's filter at norm 1
+                weight = weight / weight.flatten(1).norm(dim=1).clamp_min(1e-12)[:, None, None, None]
             # Pooling before the ReLU gives the same maximum (ReLU is monotone) on a quarter of the values.
-            target = F.conv2d(errors[-1], conv.weight, conv.bias, padding=pad)  # (B, C_l, 2h, 2w)
+            target = F.conv2d(errors[-1], weight, conv.bias, padding=pad)  # (B, C_l, 2h, 2w)
             target = F.relu(F.max_pool2d(target, pool))  # (B, C_l, h, w), Eq 6
             conv = self.prediction_convs[l]
             prediction = F.relu(F.conv2d(state.mixed[l], conv.weight, conv.bias, padding=pad))  # Eq 7

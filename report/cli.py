@@ -14,15 +14,14 @@ import json
 import logging
 import os
 import platform
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
 
 import torch
-import tyro
 
 from collect import open_dataset
+from collect.parsing import run_command
 from report import claims as claims_module
 from report import delay as delay_module
 from report.context import Context
@@ -122,13 +121,12 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float],
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(ReportConfig, args=argv, prog=PROG, description=ReportConfig.__doc__)
+    return run_command(PROG, ReportConfig, argv, _report)
+
+
+def _report(cfg: ReportConfig) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        summary = run(cfg)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"{PROG}: error: {err}", file=sys.stderr)
-        return 1
+    summary = run(cfg)
     for c in summary["claims"]:
         for v in c["verdicts"]:
             print(f"{c['number']}. {v['statement']}: {v['verdict']} ({v['evidence']})")

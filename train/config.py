@@ -8,6 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from viz.flags import RerunFlag
+
 # Fields that may change between a run and its `--resume` without changing what is computed.
 RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress", "device")
 
@@ -42,11 +44,19 @@ class TrainConfig:
     target_bias: str = ""
     """Override: with (the target convolutions of Eq 6 have a bias) or without (the default, model/config.py
     target_bias); empty: the preset's."""
+    unit_norm_targets: str = ""
+    """Override: on (the target convolutions' filters at unit norm, the default, model/config.py
+    unit_norm_targets) or off; empty: the preset's."""
     batch: int = 16
     """Sequences (streams or windows) per batch."""
     window: int = 12
     """Frames per chunk (--sampling streams: consecutive chunks of an episode share one frame) or per
     independent window (--sampling windows, whose first frame is never scored)."""
+    open_loop: int = 0
+    """The last this many frames of every chunk (or window) are predicted open loop: the model is fed its own
+    prediction instead of the camera frame (soft, with the gradient through it) and scored on the true frames,
+    so that it learns to roll out (the live loop's delay compensation, linetracer-eval's rollouts). The state
+    carried to the next chunk is the one before the open-loop part, and the next chunk starts there."""
     sampling: str = "streams"
     """streams: every batch row walks through an episode in consecutive chunks with the model's state carried
     between them (truncated backpropagation through time; the zero state only at an episode start), as the
@@ -68,8 +78,8 @@ class TrainConfig:
     eval_every: int = 250
     """Steps between validation losses and checkpoints."""
     log_every: int = 500
-    """Steps between Rerun logs of a validation sequence with the GU representations (0: never)."""
-    rerun: str = "file"
+    """Rerun sink: file [PATH] (default RUN_DIR/train.rrd), spawn (open a viewer), connect [ADDR], or none."""
+    rerun: RerunFlag = "file"
     """Rerun sink: file (RUN_DIR/train.rrd), spawn (open a viewer), 'connect ADDR', or none."""
     resume: bool = False
     """Continue the run in --out from its checkpoint (same config; --steps may grow)."""
@@ -92,6 +102,9 @@ class TrainConfig:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {value}")
         if self.window < 2:
             raise ValueError(f"--window must be >= 2 (the first frame is never scored), got {self.window}")
+        if not 0 <= self.open_loop <= self.window - 3:
+            raise ValueError(f"--open-loop must be in [0, --window - 3 = {self.window - 3}] (two teacher-forced "
+                             f"frames at least), got {self.open_loop}")
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"--lr must be a positive number, got {self.lr}")
         if not 0 < self.val_fraction < 1:
@@ -108,6 +121,8 @@ class TrainConfig:
             raise ValueError(f"--device must be cpu or cuda, got {self.device!r}")
         if self.lr_schedule not in ("cosine", "constant"):
             raise ValueError(f"--lr-schedule must be cosine or constant, got {self.lr_schedule!r}")
+        if self.unit_norm_targets not in ("", "on", "off"):
+            raise ValueError(f"--unit-norm-targets must be on or off, got {self.unit_norm_targets!r}")
         if self.target_bias not in ("", "with", "without"):
             raise ValueError(f"--target-bias must be with or without, got {self.target_bias!r}")
         if self.upper_targets not in ("", "detached", "trained"):

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from collect import keys
 from collect.dataset import Dataset
 
 
@@ -41,13 +42,17 @@ class EpisodeStreams:
     """`batch` streams over the episodes `episode_ids` of `dataset`, drawing episodes with `rng`."""
 
     def __init__(self, dataset: Dataset, episode_ids: np.ndarray, length: int, batch: int,
-                 rng: np.random.Generator, state: StreamState | None = None) -> None:
+                 rng: np.random.Generator, state: StreamState | None = None, stride: int | None = None) -> None:
         lengths = dataset.episode_lengths[np.asarray(episode_ids, dtype=np.int64)]
         usable = np.asarray(episode_ids, dtype=np.int64)[lengths >= length]
         if not len(usable):
             raise ValueError(f"--window {length} is longer than every training episode of {dataset.path}")
         self.dataset, self.episode_ids, self.length, self.batch, self.rng = dataset, usable, length, batch, rng
-        self.stride = length - 1
+        # The next chunk starts at this chunk's last frame (default), or earlier (`stride`: with open-loop
+        # frames at a chunk's end, at the last teacher-forced frame).
+        self.stride = length - 1 if stride is None else stride
+        if not 1 <= self.stride <= length - 1:
+            raise ValueError(f"stride must be in [1, {length - 1}], got {self.stride}")
         if state is None:
             episodes = rng.choice(usable, size=batch)
             chunks = (dataset.episode_lengths[episodes] - 1) // self.stride  # chunks that fit each episode
@@ -61,8 +66,8 @@ class EpisodeStreams:
         st = self.state
         restart = st.positions == 0
         rows = (self.dataset.episode_starts[st.episodes] + st.positions)[:, None] + np.arange(self.length)  # (B, T)
-        frames = self.dataset.data["observation.image"][rows]
-        actions = self.dataset.data["action"][rows]
+        frames = self.dataset.data[keys.IMAGE][rows]
+        actions = self.dataset.data[keys.ACTION][rows]
         positions = st.positions + self.stride
         done = positions + self.length > self.dataset.episode_lengths[st.episodes]
         episodes = st.episodes.copy()

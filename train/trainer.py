@@ -69,6 +69,8 @@ def model_config_for(cfg: TrainConfig, image_shape: tuple[int, int]) -> ModelCon
         changes["head"] = cfg.head
     if cfg.pixel_loss:
         changes["pixel_loss"] = cfg.pixel_loss
+    if cfg.unit_norm_targets:
+        changes["unit_norm_targets"] = cfg.unit_norm_targets == "on"
     if cfg.target_bias:
         changes["target_bias"] = cfg.target_bias == "with"
     if cfg.upper_targets:
@@ -209,7 +211,8 @@ class _Batches:
         if cfg.sampling == "streams":
             saved = ckpt.get("streams") if ckpt is not None else None
             self.streams = EpisodeStreams(dataset, train_ids, cfg.window, global_batch, rng,
-                                          StreamState.from_dict(saved) if saved else None)
+                                          StreamState.from_dict(saved) if saved else None,
+                                          stride=cfg.window - cfg.open_loop - 1)
             self.fresh = model.init_state(cfg.batch, device)
             self.carried = self.fresh
             if ckpt is not None and ckpt.get("carried_state"):
@@ -251,19 +254,39 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(cfg, step)
     frames, actions, state = batches.next()
-    out = trained(frames, actions) if state is None else trained(frames, actions, state)
+    forced = frames.shape[1] - cfg.open_loop  # teacher-forced frames
+    tf_frames, tf_actions = frames[:, :forced], actions[:, :forced]
+    out = trained(tf_frames, tf_actions) if state is None else trained(tf_frames, tf_actions, state)
     if state is not None:
         batches.carried = out.state  # detached by carry_state before the next chunk
+    loss = out.loss
+    if cfg.open_loop:
+        loss = _with_open_loop(batches.model, out, frames, actions, forced)
     # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
-    reported = mean_over_ranks(torch.cat([out.loss.detach()[None],
+    reported = mean_over_ranks(torch.cat([loss.detach()[None],
                                           out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
     if optimizer is not None and math.isfinite(float(reported[0])) and float(reported[0]) <= cfg.max_loss:
         optimizer.zero_grad(set_to_none=True)
-        out.loss.backward()
+        loss.backward()
         if cfg.grad_clip > 0:
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
         optimizer.step()
     return float(reported[0]), reported[1:].tolist()
+
+
+def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: torch.Tensor,
+                    forced: int) -> torch.Tensor:
+    """The chunk's loss with its frames from `forced` on predicted open loop: from the teacher-forced state
+    (whose prediction is of frame forced - 1), the model is fed its own soft prediction of each frame with the
+    true action and scored on the true next frame by the squared pixel error (the frame layer's loss). The
+    mean is over every scored frame of the chunk, teacher-forced and open-loop alike."""
+    state, fed = out.state, out.state.prediction  # (B, C, H, W) the prediction of frame forced - 1
+    squared = []
+    for t in range(forced - 1, frames.shape[1] - 1):
+        fed, state, _ = model.step(fed, actions[:, t], state)  # the prediction of frame t + 1
+        squared.append(((fed - frames[:, t + 1]) ** 2).mean())
+    scored = forced - 1
+    return (out.loss * scored + torch.stack(squared).sum()) / (scored + len(squared))
 
 
 def run(cfg: TrainConfig) -> TrainResult:

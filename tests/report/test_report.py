@@ -60,7 +60,7 @@ def test_second_run_reuses_data_models_and_evaluation(quick_report):
 @pytest.mark.parametrize("args, word", [(["--mode", "huge"], "--mode"), (["--seeds", "1", "1"], "--seeds"),
                                         (["--workers", "0"], "--workers")])
 def test_bad_flags_are_one_line_errors(tmp_path, capsys, args, word):
-    assert main(["--out", str(tmp_path / "r"), *args]) == 1
+    assert main(["--out", str(tmp_path / "r"), *args]) == 2
     err = capsys.readouterr().err.strip()
     assert word in err and len(err.splitlines()) == 1
     assert not (tmp_path / "r").exists()
