@@ -32,9 +32,14 @@ from train.trainer import run as train
 _SPIN = "while True: pass"
 
 
-def _collect_small(data: Path) -> None:
+def _dataset(given: Path | None, tmp: Path) -> Path:
+    """`given`, or a small dataset collected into `tmp`."""
+    if given is not None:
+        return given
+    data = tmp / "data.zarr"
     subprocess.run([sys.executable, "-m", "collect.cli", "--out", str(data), "--variants", "base,junction",
                     "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
+    return data
 
 
 def busy_rows(data: Path, tmp: Path, steps: int, repeats: int) -> list[tuple[str, float, float, float]]:
@@ -98,11 +103,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.busy:
         with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
             tmp = Path(tmp)
-            data = args.data
-            if data is None:
-                data = tmp / "data.zarr"
-                _collect_small(data)
-            rows = busy_rows(data, tmp, args.steps, args.repeats)
+            rows = busy_rows(_dataset(args.data, tmp), tmp, args.steps, args.repeats)
         print(f"{args.steps} steps per run, median of {args.repeats} interleaved pairs\n")
         print("| threads | alone sequences/s | beside a busy process | busy / alone |")
         print("|---|---:|---:|---:|")
@@ -111,10 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
         tmp = Path(tmp)
-        data = args.data
-        if data is None:
-            data = tmp / "data.zarr"
-            _collect_small(data)
+        data = _dataset(args.data, tmp)
         base = TrainConfig(data=data, out=tmp / "none", steps=args.steps, rerun="none", progress=False,
                            threads=args.threads, eval_every=max(args.steps // 2, 1), log_every=args.log_every)
         configs = (("no logging", base),

@@ -172,7 +172,7 @@ def _payload(cfg, model, optimizer, rng, step, dataset, split, history, streams=
         "model_config": model.config.to_dict(),
         "train_config": cfg.to_dict(),
         "dataset": {"path": str(cfg.data), "fingerprint": dataset.fingerprint(),
-                    "image_shape": list(dataset.data["observation.image"].shape[1:]),
+                    "image_shape": list(dataset.data[keys.IMAGE].shape[1:]),
                     "num_episodes": int(dataset.num_episodes)},
         "split": {"train": split[0].tolist(), "val": split[1].tolist()},
         "step": step,
@@ -301,9 +301,34 @@ def run(cfg: TrainConfig) -> TrainResult:
         close_world(world)
 
 
-def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
+@dataclass
+class _Run:
+    """A run's pieces, fresh or restored from its checkpoint with --resume."""
+
+    cfg: TrainConfig
+    world: World
+    dataset: Dataset
+    ckpt_path: Path
+    ckpt: dict | None
+    model: torch.nn.Module
+    params: list
+    optimizer: torch.optim.Optimizer | None
+    rng: np.random.Generator
+    split: tuple[np.ndarray, np.ndarray]
+    history: list[dict]
+    step: int
+
+    def save(self, batches: _Batches) -> None:
+        if self.world.is_main:
+            save_checkpoint(self.ckpt_path, _payload(self.cfg, self.model, self.optimizer, self.rng, self.step,
+                                                     self.dataset, self.split, self.history, batches.streams,
+                                                     batches.carried))
+
+
+def _start(cfg: TrainConfig, world: World, device: torch.device) -> _Run:
+    """Open the dataset, build the model and optimiser, and restore them from the checkpoint with --resume."""
     dataset = open_dataset(cfg.data)
-    image_shape = tuple(int(s) for s in dataset.data["observation.image"].shape[1:])
+    image_shape = tuple(int(s) for s in dataset.data[keys.IMAGE].shape[1:])
     ckpt_path = Path(cfg.out) / CHECKPOINT_NAME
     ckpt = None
     if cfg.resume:
@@ -314,88 +339,97 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     barrier(world)  # every rank has checked --out before rank 0 writes there
 
     torch.manual_seed(cfg.seed)
-    model_cfg = model_config_for(cfg, image_shape)
-    model = build_model(cfg.model, model_cfg).to(device)
+    model = build_model(cfg.model, model_config_for(cfg, image_shape)).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = torch.optim.Adam(params, lr=cfg.lr) if params else None
-    rng = np.random.default_rng(cfg.seed)
-    split = dataset.split(cfg.val_fraction, cfg.seed, by=cfg.split,
-                          val_variants=list(cfg.val_variants) if cfg.split == "variant" and cfg.val_variants else None)
-    history: list[dict] = []
-    step = 0
+    run = _Run(cfg=cfg, world=world, dataset=dataset, ckpt_path=ckpt_path, ckpt=ckpt, model=model, params=params,
+               optimizer=torch.optim.Adam(params, lr=cfg.lr) if params else None,
+               rng=np.random.default_rng(cfg.seed), history=[], step=0,
+               split=dataset.split(cfg.val_fraction, cfg.seed, by=cfg.split,
+                                   val_variants=list(cfg.val_variants) if cfg.split == "variant" and cfg.val_variants
+                                   else None))
     if ckpt is not None:
         if tuple(ckpt["dataset"]["image_shape"]) != image_shape:
             raise CheckpointError(f"{ckpt_path}: checkpoint frames {ckpt['dataset']['image_shape']} != dataset {list(image_shape)}")
         model.load_state_dict(ckpt["model_state"])  # load_checkpoint maps it to the CPU; copied to `device`
-        if optimizer is not None:
-            optimizer.load_state_dict(ckpt["optimizer_state"])
-        rng.bit_generator.state = ckpt["rng"]["numpy"]
+        if run.optimizer is not None:
+            run.optimizer.load_state_dict(ckpt["optimizer_state"])
+        run.rng.bit_generator.state = ckpt["rng"]["numpy"]
         torch.set_rng_state(ckpt["rng"]["torch"])
-        split = (np.asarray(ckpt["split"]["train"]), np.asarray(ckpt["split"]["val"]))
-        history = list(ckpt["history"])
-        step = int(ckpt["step"])
-        log.info("resuming %s at step %d", ckpt_path, step)
+        run.split = (np.asarray(ckpt["split"]["train"]), np.asarray(ckpt["split"]["val"]))
+        run.history = list(ckpt["history"])
+        run.step = int(ckpt["step"])
+        log.info("resuming %s at step %d", ckpt_path, run.step)
+    return run
 
+
+def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logger: TrainingLogger) -> dict:
+    """Validate on the held-out episodes, log it, and return the history entry."""
+    val_loss, val_mse, val_layers = validate(run.model, val_set)
+    entry = {"step": run.step, "train_loss": loss_value, "val_loss": val_loss, "val_frame_mse": val_mse,
+             "val_layer_errors": val_layers}
+    if run.world.is_main and len(val_set) and has_layers(run.model):
+        entry["val_activity"] = layer_activity(run.model, *val_set.groups[0])
+        logger.log_activity(run.step, entry["val_activity"])
+    logger.log_validation(run.step, val_loss, val_layers)
+    return entry
+
+
+def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
+    run = _start(cfg, world, device)
     run_dir = Path(cfg.out)
     run_dir.mkdir(parents=True, exist_ok=True)
-    batches = _Batches(cfg, dataset, split[0], rng, world, model, device, ckpt)
-    val_set = validation_set(dataset, split[1], device)
+    batches = _Batches(cfg, run.dataset, run.split[0], run.rng, world, run.model, device, run.ckpt)
+    val_set = validation_set(run.dataset, run.split[1], device)
     # Only rank 0 records; the others open no sink.
-    logger = TrainingLogger.open(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, model,
-                                 resumed_at=step if ckpt is not None else None)
+    logger = TrainingLogger.open(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, run.model,
+                                 resumed_at=run.step if run.ckpt is not None else None)
     val_sample = None
     if len(val_set) and world.is_main:  # one fixed validation sequence for the Rerun views
         frames, actions = val_set.groups[0]
         val_sample = frames[:1, :LOGGED_FRAMES], actions[:1, :LOGGED_FRAMES]
-    trained = wrap(model, world, device)
-
-    def checkpoint(at: int) -> None:
-        if world.is_main:
-            save_checkpoint(ckpt_path, _payload(cfg, model, optimizer, rng, at, dataset, split, history,
-                                                batches.streams, batches.carried))
-
-    if ckpt is None:
-        checkpoint(0)
+    trained = wrap(run.model, world, device)
+    if run.ckpt is None:
+        run.save(batches)
     t_start, cpu_start = time.perf_counter(), time.process_time()
-    start_step = step
+    start_step = run.step
     loss_value = math.nan
-    bar = tqdm(total=cfg.steps, initial=step, disable=not cfg.progress or not world.is_main,
+    bar = tqdm(total=cfg.steps, initial=run.step, disable=not cfg.progress or not world.is_main,
                desc=f"train {cfg.model}", unit="step")
     try:
-        while step < cfg.steps:
-            loss_value, layer_errors = _train_step(cfg, trained, optimizer, params, batches, world, step)
+        while run.step < cfg.steps:
+            loss_value, layer_errors = _train_step(cfg, trained, run.optimizer, run.params, batches, world, run.step)
             if not math.isfinite(loss_value) or loss_value > cfg.max_loss:
                 raise TrainingError(
-                    f"loss {loss_value:.4g} at step {step + 1} (limit {cfg.max_loss}); "
-                    f"last good checkpoint: {ckpt_path} (step {history[-1]['step'] if history else 0})"
+                    f"loss {loss_value:.4g} at step {run.step + 1} (limit {cfg.max_loss}); last good checkpoint: "
+                    f"{run.ckpt_path} (step {run.history[-1]['step'] if run.history else 0})"
                 )
-            step += 1
+            run.step += 1
             bar.update(1)
-            logger.log_train(step, loss_value, layer_errors)
-            if step % cfg.eval_every == 0 or step == cfg.steps:
-                val_loss, val_mse, val_layers = validate(model, val_set)
-                entry = {"step": step, "train_loss": loss_value, "val_loss": val_loss,
-                         "val_frame_mse": val_mse, "val_layer_errors": val_layers}
-                if world.is_main and len(val_set) and has_layers(model):
-                    entry["val_activity"] = layer_activity(model, *val_set.groups[0])
-                    logger.log_activity(step, entry["val_activity"])
-                history.append(entry)
-                logger.log_validation(step, val_loss, val_layers)
-                bar.set_postfix(train=f"{loss_value:.4f}", val=f"{val_loss:.4f}")
-                checkpoint(step)
-            if val_sample is not None and cfg.log_every and (step % cfg.log_every == 0 or step == cfg.steps):
-                logger.log_sequence(step, model, *val_sample)
+            logger.log_train(run.step, loss_value, layer_errors)
+            if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
+                run.history.append(_validation_entry(run, loss_value, val_set, logger))
+                bar.set_postfix(train=f"{loss_value:.4f}", val=f"{run.history[-1]['val_loss']:.4f}")
+                run.save(batches)
+            if val_sample is not None and cfg.log_every and (run.step % cfg.log_every == 0 or run.step == cfg.steps):
+                logger.log_sequence(run.step, run.model, *val_sample)
     finally:
         bar.close()
         logger.close()
-    seconds, cpu_seconds = time.perf_counter() - t_start, time.process_time() - cpu_start
+    return _finish(run, run_dir, loss_value, time.perf_counter() - t_start, time.process_time() - cpu_start,
+                   start_step)
+
+
+def _finish(run: _Run, run_dir: Path, loss_value: float, seconds: float, cpu_seconds: float,
+            start_step: int) -> TrainResult:
+    """The result, and metrics.json on rank 0."""
+    cfg, history = run.cfg, run.history
     last = history[-1] if history else {"train_loss": loss_value, "val_loss": math.nan, "val_frame_mse": math.nan}
     result = TrainResult(
-        run_dir=run_dir, checkpoint=ckpt_path, step=step, train_loss=float(last["train_loss"]),
+        run_dir=run_dir, checkpoint=run.ckpt_path, step=run.step, train_loss=float(last["train_loss"]),
         val_loss=float(last["val_loss"]), val_frame_mse=float(last["val_frame_mse"]), seconds=seconds,
-        sequences_per_s=(step - start_step) * cfg.batch * world.size / seconds if seconds > 0 else math.nan,
+        sequences_per_s=(run.step - start_step) * cfg.batch * run.world.size / seconds if seconds > 0 else math.nan,
     )
-    if not world.is_main:
+    if not run.world.is_main:
         return result
     (run_dir / "metrics.json").write_text(json.dumps({
         "step": result.step, "train_loss": result.train_loss, "val_loss": result.val_loss,

@@ -80,3 +80,32 @@ def test_capacity_matched_controls():
     torch.manual_seed(0)
     conv = build_model("convlstm_action", config)
     assert not torch.equal(conv(frames, actions).predictions[:, 1:], conv(frames, -actions).predictions[:, 1:])
+
+
+def test_unit_norm_targets_fix_the_targets_scale():
+    frames, actions = _sequence()
+    torch.manual_seed(0)
+    model = build_model("mtafa", ModelConfig())
+    assert model.config.unit_norm_targets and not model.config.target_bias
+    assert all(conv.bias is None for conv in model.target_convs)
+    before = model(frames, actions).predictions
+    with torch.no_grad():
+        for conv in model.target_convs:
+            conv.weight.mul_(10.0)  # only the filters' directions matter
+    assert torch.allclose(model(frames, actions).predictions, before, atol=1e-5)
+    torch.manual_seed(0)
+    free = build_model("mtafa", ModelConfig(unit_norm_targets=False))
+    with torch.no_grad():
+        for conv in free.target_convs:
+            conv.weight.mul_(10.0)
+    assert not torch.allclose(free(frames, actions).predictions, before, atol=1e-5)
+
+
+def test_configs_written_before_the_target_fields_load_as_they_were_trained():
+    old = ModelConfig().to_dict()
+    for name in ("target_bias", "unit_norm_targets", "detach_targets", "convlstm_channels"):
+        old.pop(name)
+    loaded = ModelConfig.from_dict(old)
+    assert loaded.target_bias and not loaded.unit_norm_targets  # the architecture they had
+    model = build_model("mtafa", loaded)
+    assert all(conv.bias is not None for conv in model.target_convs)

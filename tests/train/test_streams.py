@@ -11,6 +11,7 @@ from train.checkpoint import load_checkpoint
 from train.config import TrainConfig
 from train.streams import EpisodeStreams
 from train.threads import available_cores, resolve_threads
+from tests.train.test_train import _Killed, killed_after_checkpoint
 from train.trainer import run
 
 
@@ -38,13 +39,16 @@ def test_streams_walk_episodes_in_chunks_that_share_a_frame(tiny_dataset):
     assert restarts > 0  # 120-step episodes: every stream moved on to new episodes
 
 
-def test_resumed_stream_training_matches_an_uninterrupted_run(tiny_dataset, tmp_path):
+def test_resumed_stream_training_matches_an_uninterrupted_run(tiny_dataset, tmp_path, monkeypatch):
     def cfg(out, steps, **kw):
         return TrainConfig(data=str(tiny_dataset), out=out, steps=steps, batch=3, window=8, eval_every=4,
                            log_every=0, rerun="none", progress=False, threads=1, sampling="streams", **kw)
 
     whole = run(cfg(tmp_path / "whole", 12))
-    run(cfg(tmp_path / "parts", 4))
+    with monkeypatch.context() as patch:  # killed right after its step-4 checkpoint
+        killed_after_checkpoint(patch, 4)
+        with pytest.raises(_Killed):
+            run(cfg(tmp_path / "parts", 12))
     resumed = run(cfg(tmp_path / "parts", 12, resume=True))
     assert resumed.train_loss == whole.train_loss
     a, b = load_checkpoint(tmp_path / "whole"), load_checkpoint(tmp_path / "parts")
@@ -71,9 +75,34 @@ def test_layer_activity_finds_a_dead_layer():
     actions = torch.randn(2, 30, 2) * 5
     alive = layer_activity(model, frames, actions)
     assert alive["temporal_std"][0] > 0 and alive["constant_target_channels"][0] is None
-    with torch.no_grad():  # kill the top layer's targets: a negative bias no error can overcome
-        model.target_convs[1].weight.zero_()
-        model.target_convs[1].bias.fill_(-1.0)
+    with torch.no_grad():  # kill the top layer's targets: all-negative filters on non-negative errors
+        model.target_convs[1].weight.fill_(-1.0)
     dead = layer_activity(model, frames, actions)
     assert dead["constant_target_channels"][2] == 1.0
     assert dead["constant_channels"][2] == [True] * 8
+
+
+def test_open_loop_frames_train_and_move_the_streams_back(tiny_dataset, tmp_path):
+    ds = open_dataset(tiny_dataset)
+    streams = EpisodeStreams(ds, np.arange(ds.num_episodes), length=10, batch=2, rng=np.random.default_rng(0),
+                             stride=10 - 3 - 1)
+    before = streams.state.positions.copy()
+    frames, _, restart = streams.next()
+    moved = streams.state.positions - before
+    assert all(m == 6 for m, r in zip(moved, streams.state.positions) if r != 0)
+    cfg = TrainConfig(data=str(tiny_dataset), out=tmp_path / "ol", steps=4, batch=2, window=10, open_loop=3,
+                      eval_every=4, log_every=0, rerun="none", progress=False, threads=1)
+    result = run(cfg)
+    assert np.isfinite(result.train_loss)
+    with pytest.raises(ValueError, match="open-loop"):
+        TrainConfig(data=str(tiny_dataset), out=tmp_path / "x", window=10, open_loop=8).validate()
+
+
+def test_cosine_schedule_falls_to_a_tenth():
+    from train.trainer import learning_rate
+
+    cfg = TrainConfig(data="d", out="o", steps=101, lr=0.01)
+    assert learning_rate(cfg, 0) == pytest.approx(0.01)
+    assert learning_rate(cfg, 50) == pytest.approx(0.0055)
+    assert learning_rate(cfg, 100) == pytest.approx(0.001)
+    assert learning_rate(TrainConfig(data="d", out="o", lr_schedule="constant"), 999) == 0.01

@@ -48,9 +48,30 @@ def test_training_is_deterministic_for_a_fixed_seed(tiny_dataset, tmp_path):
     assert c.train_loss != a.train_loss
 
 
-def test_resume_reaches_the_same_loss_as_an_uninterrupted_run(tiny_dataset, tmp_path):
+class _Killed(Exception):
+    pass
+
+
+def killed_after_checkpoint(monkeypatch, at_step: int) -> None:
+    """Make a run die right after writing its checkpoint of step `at_step`, as a kill would leave it."""
+    import train.trainer as trainer
+
+    save = trainer._Run.save
+
+    def save_then_die(self, batches):
+        save(self, batches)
+        if self.step == at_step:
+            raise _Killed
+
+    monkeypatch.setattr(trainer._Run, "save", save_then_die)
+
+
+def test_resume_reaches_the_same_loss_as_an_uninterrupted_run(tiny_dataset, tmp_path, monkeypatch):
     whole = run(_cfg(tiny_dataset, tmp_path / "whole", steps=12))
-    run(_cfg(tiny_dataset, tmp_path / "parts", steps=4))  # as if killed right after the step-4 checkpoint
+    with monkeypatch.context() as patch:
+        killed_after_checkpoint(patch, 4)
+        with pytest.raises(_Killed):
+            run(_cfg(tiny_dataset, tmp_path / "parts", steps=12))
     resumed = run(_cfg(tiny_dataset, tmp_path / "parts", steps=12, resume=True))
     assert resumed.train_loss == whole.train_loss and resumed.val_loss == whole.val_loss
     a, b = load_checkpoint(tmp_path / "whole")["model_state"], load_checkpoint(tmp_path / "parts")["model_state"]
