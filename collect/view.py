@@ -20,7 +20,7 @@ from collect.store import is_url
 from collect.parsing import run_command
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode
-from viz.flags import RerunFlag
+from collect.flags import RerunFlag
 from viz.sink import open_recording
 
 PROG = "linetracer-viz"

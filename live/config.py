@@ -9,7 +9,7 @@ from pathlib import Path
 
 from live.loop import ROLLOUT_FEEDS
 from robot.tracks import check_track_spec
-from viz.flags import RerunFlag
+from collect.flags import RerunFlag
 
 # 1 s. With --compensate a delay of K costs K model steps per control step; the delayed controller loses
 # the line from K = 15 on (linetracer-bench live delay), so longer delays only measure its failure.

@@ -81,7 +81,7 @@ class ModelConfig:
     """Hidden size of the LSTM baselines."""
     convlstm_channels: int = 35
     """Hidden channels of the single-layer action-conditioned ConvLSTM baseline: 35 gives 48,336
-    parameters, next to MT-AFA-PredNet's 48,028 with the default channels."""
+    parameters, next to MT-AFA-PredNet's 48,016 with the default channels."""
 
     def __post_init__(self) -> None:
         _require(len(self.image_shape) == 2 and all(_is_int(s) and s > 0 for s in self.image_shape),

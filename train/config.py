@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from viz.flags import RerunFlag
+from collect.flags import RerunFlag
 
 # Fields that may change between a run and its `--resume` without changing what is computed.
 RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress", "device")

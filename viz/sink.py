@@ -5,7 +5,7 @@ dataset view can be open in one process. A file sink writes `PATH` and, beside i
 the rerun-sdk version that wrote it: .rrd files are not stable across Rerun versions, and
 `pyproject.toml` pins the minor version for that reason.
 
-CLI spellings (`--rerun ...`, the type `viz.flags.RerunFlag`), parsed by `parse_sink`:
+CLI spellings (`--rerun ...`, the type `collect.flags.RerunFlag`), parsed by `parse_sink`:
 
 | spec | effect |
 |---|---|

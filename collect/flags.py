@@ -1,4 +1,5 @@
-"""`RerunFlag`: the type of every command's `--rerun` flag (linetracer-train, -run, -viz), parsed by
+"""`RerunFlag`: the type of every command's `--rerun` flag (here, not in viz/, which imports only rerun and
+numpy; collect/ is the lowest package every command with the flag imports) (linetracer-train, -run, -viz), parsed by
 `viz.sink.parse_sink`. One flag, the spellings of `viz/sink.py`'s table, as separate words or one quoted
 word: `--rerun file`, `--rerun file PATH`, `--rerun 'file PATH'`, `--rerun spawn`, `--rerun connect ADDR`,
 `--rerun 'connect ADDR'`, `--rerun none`. The value is the words joined by spaces (a str)."""
