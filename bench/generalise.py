@@ -17,14 +17,13 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-import tyro
 
+from collect.parsing import run_command
 from live.cli import run as live_run
 from live.config import LiveConfig
 from robot import Line, Track
@@ -55,10 +54,10 @@ def _resample(points: np.ndarray, step_m: float = _STEP_M) -> np.ndarray:
 def _stadium(length_m: float, radius_m: float) -> np.ndarray:
     """A closed stadium driven counter-clockwise: straights of `length_m`, half circles of `radius_m`."""
     half = length_m / 2
-    bottom = np.stack([np.linspace(-half, half, 50, endpoint=False), np.full(50, -radius_m)], 1)
-    a = np.linspace(-np.pi / 2, np.pi / 2, 60, endpoint=False)
+    bottom = np.stack([np.linspace(-half, half, 500, endpoint=False), np.full(500, -radius_m)], 1)
+    a = np.linspace(-np.pi / 2, np.pi / 2, 600, endpoint=False)  # fine, so resampling leaves no kinks
     right = np.stack([half + radius_m * np.cos(a), radius_m * np.sin(a)], 1)
-    top = np.stack([np.linspace(half, -half, 50, endpoint=False), np.full(50, radius_m)], 1)
+    top = np.stack([np.linspace(half, -half, 500, endpoint=False), np.full(500, radius_m)], 1)
     left = np.stack([-half + radius_m * np.cos(a + np.pi), radius_m * np.sin(a + np.pi)], 1)
     return _resample(np.vstack([bottom, right, top, left]))
 
@@ -74,11 +73,13 @@ def suite_tracks() -> list[Track]:
     ellipse = _resample(_polar_loop(lambda t: 1.1 / np.sqrt((np.cos(t) / 1.0) ** 2 + (np.sin(t) / 0.7) ** 2), 800))
     rounded = _resample(_polar_loop(lambda t: 1.0 * (1 + 0.12 * np.cos(3 * t + 0.5)), 800))
     wiggle_base = _stadium(2.4, 0.5)
-    # Sinusoidal wiggles across the line, 4 cm amplitude, 0.9 m wavelength along it (tightest radius 0.5 m).
-    d = np.gradient(wiggle_base, axis=0)
+    # Sinusoidal wiggles across the line, 4 cm amplitude, 0.9 m wavelength along it: 0.51 m turns on the
+    # straights, 0.26 m where they ride the 0.5 m curves (the tightest turn of the suite).
+    d = np.roll(wiggle_base, -1, axis=0) - np.roll(wiggle_base, 1, axis=0)  # periodic: a closed loop
     normal = np.stack([-d[:, 1], d[:, 0]], 1) / np.linalg.norm(d, axis=1, keepdims=True)
     s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wiggle_base, axis=0), axis=1))])
-    wavelength = s[-1] / round(s[-1] / 0.9)  # a whole number of periods around the loop
+    perimeter = s[-1] + float(np.linalg.norm(wiggle_base[0] - wiggle_base[-1]))  # the closing segment too
+    wavelength = perimeter / round(perimeter / 0.9)  # a whole number of periods around the loop
     wiggle = wiggle_base + 0.04 * np.sin(2 * np.pi * s / wavelength)[:, None] * normal
     # A peanut: r = 1 + 0.3 cos 2t is concave at its waist.
     concave = _resample(_polar_loop(lambda t: 0.9 * (1 + 0.3 * np.cos(2 * t)), 1200))
@@ -183,11 +184,8 @@ def run(cfg: GeneraliseConfig) -> list[dict]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(GeneraliseConfig, args=argv, description=GeneraliseConfig.__doc__)
-    try:
-        rows = run(cfg)
-    except (ValueError, OSError) as err:
-        print(f"linetracer-bench generalise: {err}", file=sys.stderr)
-        return 2
-    print(markdown(rows, str(cfg.checkpoint or "shipped")), end="")
-    return 0
+    def body(cfg: GeneraliseConfig) -> int:
+        print(markdown(run(cfg), str(cfg.checkpoint or "shipped")), end="")
+        return 0
+
+    return run_command("linetracer-bench generalise", GeneraliseConfig, argv, body)

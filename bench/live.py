@@ -18,7 +18,6 @@ The model is --checkpoint, else the shipped one, else a quick one trained here o
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import tempfile
@@ -37,6 +36,7 @@ from live.online import OnlineModel
 from model import ModelConfig, build_model
 from robot import ControllerConfig
 from viz import LiveLogger, live_blueprint, open_recording
+from bench.args import ArgumentParser
 
 GOAL_STEPS_PER_S = 1000
 GOAL_LOGGED_FRACTION = 0.7
@@ -189,7 +189,7 @@ def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="linetracer-bench live", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="linetracer-bench live", description=__doc__.splitlines()[0])
     parser.add_argument("what", nargs="?", default="perf", choices=("perf", "loop", "memory"),
                         help="perf = loop + memory (the default)")
     parser.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped, else a quick one)")

@@ -11,7 +11,6 @@ The machine may be shared and other processes only ever add time, so each figure
 timed blocks, and the load average is printed with them.
 """
 
-import argparse
 import dataclasses
 import os
 import time
@@ -20,6 +19,7 @@ from collections.abc import Iterator
 import torch
 
 from model import MODEL_NAMES, PRESETS, build_model
+from bench.args import ArgumentParser
 
 STEP_GOAL_MS = 0.5
 TRAIN_GOAL_SEQ_S = 100.0
@@ -134,7 +134,7 @@ def _test_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Te
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="linetracer-bench model", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="linetracer-bench model", description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="table1", choices=sorted(PRESETS))
     parser.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, noisier figures)")

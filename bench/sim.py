@@ -8,13 +8,13 @@ simulates the same motion.
 
 from __future__ import annotations
 
-import argparse
 import os
 import time
 
 import numpy as np
 
 from robot import LineFollower, Simulator, make_track
+from bench.args import ArgumentParser
 
 
 def _rate(fn, steps: int, repeats: int) -> float:
@@ -29,7 +29,7 @@ def _rate(fn, steps: int, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="linetracer-bench sim", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="linetracer-bench sim", description=__doc__.splitlines()[0])
     parser.add_argument("--track", default="base")
     parser.add_argument("--steps", type=int, default=2000, help="control steps per timed run")
     parser.add_argument("--repeats", type=int, default=5, help="timed runs per row (best is kept)")

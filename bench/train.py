@@ -12,7 +12,6 @@ automatic thread count (train/threads.py) and at 2 threads, interleaved, as the 
 
 from __future__ import annotations
 
-import argparse
 import statistics
 import subprocess
 import sys
@@ -28,6 +27,7 @@ from train.evaluate import EvalConfig
 from train.evaluate import run as evaluate
 from train.threads import resolve_threads
 from train.trainer import run as train
+from bench.args import ArgumentParser
 
 _SPIN = "while True: pass"
 
@@ -92,7 +92,7 @@ def _timed_logging():
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="linetracer-bench train", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="linetracer-bench train", description=__doc__.splitlines()[0])
     parser.add_argument("--data", type=Path, default=None, help="dataset to use (default: collect a small one)")
     parser.add_argument("--steps", type=int, default=500, help="training steps per timed run")
     parser.add_argument("--repeats", type=int, default=3, help="interleaved timed runs per row (best is kept)")
