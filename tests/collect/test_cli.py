@@ -140,8 +140,10 @@ def test_ctrl_c_exits_130_says_what_is_committed_ends_the_workers_and_the_same_c
     assert f"interrupted: {committed} of {total} episodes committed to {path}" in lines[0]
     assert lines[0].endswith("run the same command to resume: linetracer-collect " + " ".join(_collect_cmd(path, 2)[3:]))
     # The workers were ended before the command exited; only multiprocessing's resource tracker, which
-    # exits once it reads the end of its pipe from the gone parent, may still be on its way out.
-    assert [cmd for _, cmd in left if "resource_tracker" not in cmd] == []
+    # exits once it reads the end of its pipe from the gone parent, may still be on its way out, and a
+    # process already tearing down (Linux empties its cmdline before it turns zombie). Both must be gone
+    # within the timeout below.
+    assert [cmd for _, cmd in left if cmd and "resource_tracker" not in cmd] == []
     assert _gone_within([p for p, _ in left], timeout_s=30) == []
     done = subprocess.run(_collect_cmd(path, workers=2), capture_output=True, text=True, timeout=120,
                           env={k: v for k, v in os.environ.items() if k != INTERRUPT_ENV})
