@@ -18,7 +18,8 @@ def test_suite_tracks_are_the_kinds_they_are_named_for():
     assert abs(np.median(curved) - 0.3) < 0.02 and len(curved) > 100  # 0.3 m hairpins
     concave = tracks["concave"].lines[0].points_m
     d = np.diff(np.vstack([concave, concave[:1]]), axis=0)
-    turns = np.cross(d, np.roll(d, -1, axis=0))
+    e = np.roll(d, -1, axis=0)
+    turns = d[:, 0] * e[:, 1] - d[:, 1] * e[:, 0]  # signed turn at each vertex
     assert (turns > 0).any() and (turns < 0).any()  # it turns both ways: concave
     for track in tracks.values():
         # No vertex turns tighter than the wiggle riding a curve (0.26 m; the controller follows 0.3 m turns).
