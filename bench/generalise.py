@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from collect import keys, open_dataset
 from collect.parsing import run_command
 from live.cli import run as live_run
 from live.config import LiveConfig
@@ -142,8 +143,6 @@ def markdown(rows: list[dict], checkpoint: str) -> str:
 
 
 def _check_unseen(data: str, seeds: tuple[int, ...]) -> None:
-    from collect import keys, open_dataset
-
     dataset = open_dataset(data)
     seen = sorted(set(int(s) for s in dataset.meta[keys.TRACK_SEED]) & set(seeds))
     if seen:

@@ -13,10 +13,11 @@ import logging
 import math
 import time
 import warnings
-from dataclasses import dataclass
 
 import numpy as np
 import torch
+
+from model.interface import StateSpec, flatten_state, unflatten_state
 
 log = logging.getLogger(__name__)
 
@@ -24,51 +25,6 @@ log = logging.getLogger(__name__)
 # random steps, or the eager step is used.
 TRACE_TOLERANCE = 1e-5
 TRACE_CHECK_STEPS = 5
-
-
-@dataclass(frozen=True)
-class StateSpec:
-    """The structure of a model's recurrent state, so the state can travel as a flat list of tensors
-    (what `torch.jit.trace` takes and returns): `kind` is the NamedTuple class, tuple or list, `children`
-    one spec per entry, `None` where the entry is a tensor. Written out here because torch's pytree is
-    private (`torch.utils._pytree`) and changes between releases."""
-
-    kind: type
-    children: tuple[StateSpec | None, ...]
-
-
-def flatten_state(state) -> tuple[list[torch.Tensor], StateSpec | None]:
-    """The tensors of `state` (NamedTuples, tuples and lists of tensors, nested), depth first, and its spec."""
-    if isinstance(state, torch.Tensor):
-        return [state], None
-    if not isinstance(state, (tuple, list)):
-        raise TypeError(f"a model state holds tensors in NamedTuples, tuples and lists, got {type(state).__name__}")
-    leaves: list[torch.Tensor] = []
-    children = []
-    for entry in state:
-        entry_leaves, entry_spec = flatten_state(entry)
-        leaves += entry_leaves
-        children.append(entry_spec)
-    return leaves, StateSpec(type(state), tuple(children))
-
-
-def unflatten_state(leaves: list[torch.Tensor] | tuple[torch.Tensor, ...], spec: StateSpec | None):
-    """The state `flatten_state` took apart: `leaves` in its order, rebuilt as `spec` says."""
-    remaining = iter(leaves)
-    state = _rebuild(remaining, spec)
-    if next(remaining, None) is not None:
-        raise ValueError(f"unflatten_state: more tensors than the state's spec holds ({len(leaves)} given)")
-    return state
-
-
-def _rebuild(leaves, spec: StateSpec | None):
-    if spec is None:
-        leaf = next(leaves, None)
-        if leaf is None:
-            raise ValueError("unflatten_state: fewer tensors than the state's spec holds")
-        return leaf
-    entries = [_rebuild(leaves, child) for child in spec.children]
-    return spec.kind(*entries) if hasattr(spec.kind, "_fields") else spec.kind(entries)  # NamedTuple or tuple
 
 
 class _StepModule(torch.nn.Module):

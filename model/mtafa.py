@@ -129,10 +129,11 @@ class MTAFAPredNet(nn.Module):
         if state is None:
             state = self.init_state(batch, frames.device, frames.dtype)
         attention = self._attention(actions)  # (B, T, L, N)
+        weights = self._target_weights()
         predictions, layer_errors, pixel_squared = [], [], []
         for t, (frame, attention_t) in enumerate(zip(frames.unbind(1), attention.unbind(1))):
             predictions.append(state.prediction)
-            errors, targets, upper_predictions = self._bottom_up(frame, state)
+            errors, targets, upper_predictions = self._bottom_up(frame, state, weights)
             scored = errors
             if cfg.detach_targets:
                 # An upper layer's loss term trains its prediction to follow its target, not the target to be
@@ -155,7 +156,7 @@ class MTAFAPredNet(nn.Module):
              return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:
         """Score `state.prediction` against `frame` (i_k), update with `action` (a_k) and return the
         prediction of frame k + 1 (B, C, H, W), the new state, and the internals if asked for."""
-        errors, targets, _ = self._bottom_up(frame, state)
+        errors, targets, _ = self._bottom_up(frame, state, self._target_weights())
         attention = self._attention(action)  # (B, L, N)
         state = self._top_down(frame, errors, attention, state)
         internals = self._internals(frame, errors, targets, attention, state) if return_internals else None
@@ -170,21 +171,26 @@ class MTAFAPredNet(nn.Module):
         scores = F.linear(scaled, self.attention.weight, self.attention.bias)  # (..., L N)
         return torch.softmax(scores.view(shape), -1)  # (..., L, N)
 
-    def _bottom_up(self, frame: torch.Tensor, state: PredNetState
+    def _target_weights(self) -> list[torch.Tensor]:
+        """The filters of Eq 6's target convolutions, (C_l, 2 C_{l-1}, k, k) each, at unit norm per output
+        channel with unit_norm_targets; computed once per sequence, not per step."""
+        weights = [conv.weight for conv in self.target_convs]
+        if not self.config.unit_norm_targets:
+            return weights
+        return [w / w.flatten(1).norm(dim=1).clamp_min(1e-12)[:, None, None, None] for w in weights]
+
+    def _bottom_up(self, frame: torch.Tensor, state: PredNetState, weights: list[torch.Tensor]
                    ) -> tuple[list[torch.Tensor], list[torch.Tensor], list[torch.Tensor]]:
         """Eq 6-8 at time k: the error units E_l(k) of every layer, the targets X_l(k) (the frame at the
-        bottom) and the upper layers' predictions X^_l(k) (l >= 2)."""
+        bottom) and the upper layers' predictions X^_l(k) (l >= 2); `weights` from `_target_weights`."""
         pad, pool = self.config.padding, self.config.pool_size
         errors = [error_units(frame, state.prediction)]  # (B, 2C, H, W)
         targets, predictions = [frame], []
         for l in range(1, self.config.num_layers):
             # F.conv2d on the modules' weights skips nn.Module.__call__: a tenth of the online step on CPU.
             conv = self.target_convs[l - 1]
-            weight = conv.weight
-            if self.config.unit_norm_targets:  # (C_l, 2 C_{l-1}, k, k), each output channel's filter at norm 1
-                weight = weight / weight.flatten(1).norm(dim=1).clamp_min(1e-12)[:, None, None, None]
             # Pooling before the ReLU gives the same maximum (ReLU is monotone) on a quarter of the values.
-            target = F.conv2d(errors[-1], weight, conv.bias, padding=pad)  # (B, C_l, 2h, 2w)
+            target = F.conv2d(errors[-1], weights[l - 1], conv.bias, padding=pad)  # (B, C_l, 2h, 2w)
             target = F.relu(F.max_pool2d(target, pool))  # (B, C_l, h, w), Eq 6
             conv = self.prediction_convs[l]
             prediction = F.relu(F.conv2d(state.mixed[l], conv.weight, conv.bias, padding=pad))  # Eq 7

@@ -28,6 +28,7 @@ from tqdm import tqdm
 from collect import keys, open_dataset
 from collect.dataset import Dataset
 from model import PRESETS, ModelConfig, build_model, carry_state
+from model.interface import flatten_state, unflatten_state
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
 from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap
@@ -146,26 +147,6 @@ def validate(model: torch.nn.Module, episodes: ValidationSet) -> tuple[float, fl
     return float(np.dot(w, losses)), float(np.dot(w, mses)), np.average(np.array(layers), axis=0, weights=w).tolist()
 
 
-def _flatten_state(state) -> list[torch.Tensor]:
-    """A model state (nested tuples of tensors) as a flat list, for the checkpoint (weights_only loads)."""
-    if isinstance(state, torch.Tensor):
-        return [state.detach().cpu()]
-    return [t for part in state for t in _flatten_state(part)]
-
-
-def _unflatten_state(template, tensors: list[torch.Tensor], device: torch.device):
-    """The inverse of `_flatten_state`, shaped like `template` (an `init_state`)."""
-    it = iter(tensors)
-
-    def build(part):
-        if isinstance(part, torch.Tensor):
-            return next(it).to(device)
-        built = [build(p) for p in part]
-        return type(part)(*built) if hasattr(part, "_fields") else type(part)(built)
-
-    return build(template)
-
-
 def _payload(cfg, model, optimizer, rng, step, dataset, split, history, streams=None, carried=None) -> dict:
     return {
         "model_name": model.name,
@@ -181,7 +162,7 @@ def _payload(cfg, model, optimizer, rng, step, dataset, split, history, streams=
         "rng": {"numpy": rng.bit_generator.state, "torch": torch.get_rng_state()},
         "history": history,
         "streams": streams.state.to_dict() if streams is not None else None,
-        "carried_state": _flatten_state(carried) if carried is not None else None,
+        "carried_state": [leaf.detach().cpu() for leaf in flatten_state(carried)[0]] if carried is not None else None,
     }
 
 
@@ -216,7 +197,8 @@ class _Batches:
             self.fresh = model.init_state(cfg.batch, device)
             self.carried = self.fresh
             if ckpt is not None and ckpt.get("carried_state"):
-                self.carried = _unflatten_state(self.fresh, ckpt["carried_state"], device)
+                spec = flatten_state(self.fresh)[1]  # the saved leaves have the fresh state's structure
+                self.carried = unflatten_state([leaf.to(device) for leaf in ckpt["carried_state"]], spec)
         else:
             self.windows = dataset.windows(train_ids, length=cfg.window, stride=1)
             if len(self.windows) == 0:

@@ -10,7 +10,8 @@ from collect import keys
 from collect.dataset import Dataset
 from envs import ControllerPolicy, LineTracerEnv
 from live.loop import LoopConfig, drive
-from live.online import LatencyHistogram, OnlineModel, flatten_state, unflatten_state
+from live.online import LatencyHistogram, OnlineModel
+from model.interface import flatten_state, unflatten_state
 from model import ModelConfig, build_model
 from robot import ControllerConfig
 from train.evaluate import evaluate_model, load_model
