@@ -7,7 +7,7 @@ perf (the default) = loop + memory:
       Goals: >= 1,000 steps/s with the model online (20x real time); logging keeps >= 70% of that.
   (b) memory: RSS sampled every 1,000 steps of one long run (no logging, then with logging), and its slope
       by least squares over the second half (`--memory-steps 100000` for the full check).
-How well compensation drives with a delayed camera is a finding, not a speed: section 7 of
+How well compensation drives with a delayed camera is a finding, not a speed: section 8 of
 `linetracer-report` (report/delay.py).
 
     linetracer-bench live --checkpoint runs/mtafa

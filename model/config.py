@@ -168,4 +168,8 @@ PRESETS: dict[str, ModelConfig] = {
     "tau1": ModelConfig(taus=(1.0, 1.0, 1.0)),
     # Table 1 with twice the channels in every layer (about 4x the parameters): the capacity lever.
     "wide": ModelConfig(target_channels=(1, 8, 16), unit_channels=(8, 16, 16)),
+    # Section 4.2 (the line variants): "2-layer network with 3 GU units on each layer". The paper gives no
+    # taus for it; these are Table 1's bottom and top layers (1.0 and 1.3), with Table 1's channels.
+    "two_layer": ModelConfig(target_channels=(1, 4), unit_channels=(4, 8), taus=(1.0, 1.3),
+                             layer_loss_weights=(1.0, 0.1)),
 }

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from collect import keys
-from train.internals import step_internals
+from train.internals import step_internals_batch
 from train.trainer import frames_to_tensor
 
 # Turning classes of claim 5, from the wheel command: (right - left) / mean speed.
@@ -39,11 +39,29 @@ class Trace:
 
 
 def trace(model: torch.nn.Module, episode: dict[str, np.ndarray], steps: int | None = None) -> Trace:
-    frames = frames_to_tensor(episode[keys.IMAGE][None])  # (1, T, 1, H, W)
-    actions = torch.from_numpy(np.ascontiguousarray(episode[keys.ACTION], dtype=np.float32))[None]  # (1, T, A)
-    stepped = step_internals(model, frames, actions, steps)
-    return Trace(stepped.mixed, stepped.unit_outputs, stepped.unit_images,
-                 np.stack(stepped.attention, axis=1), stepped.predictions[:, 0])  # attention (T, L, N)
+    return trace_batch(model, [episode], steps)[0]
+
+
+def trace_batch(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], steps: int | None = None) -> list[Trace]:
+    """`trace` of several episodes stepped as one batch (each from the zero state; a shorter episode is
+    padded with its last frame and cut back to its own length: the model is causal)."""
+    lengths = [len(ep[keys.IMAGE]) if steps is None else min(steps, len(ep[keys.IMAGE])) for ep in episodes]
+    length = max(lengths)
+    frames = frames_to_tensor(np.stack([pad_rows(ep[keys.IMAGE], length) for ep in episodes]))  # (B, T, 1, H, W)
+    actions = torch.from_numpy(np.stack([pad_rows(ep[keys.ACTION], length) for ep in episodes]).astype(np.float32))
+    out = []
+    for stepped, n in zip(step_internals_batch(model, frames, actions), lengths):
+        out.append(Trace([m[:n] for m in stepped.mixed], [u[:n] for u in stepped.unit_outputs],
+                         [i[:n] for i in stepped.unit_images], np.stack(stepped.attention, axis=1)[:n],
+                         stepped.predictions[:n, 0]))  # attention (T, L, N)
+    return out
+
+
+def pad_rows(array: np.ndarray, length: int) -> np.ndarray:
+    """(T, ...) -> (length, ...): cut, or the last row repeated (steps past T are never read back)."""
+    if len(array) >= length:
+        return array[:length]
+    return np.concatenate([array, np.repeat(array[-1:], length - len(array), 0)])
 
 
 def relative_change(series: np.ndarray) -> float:
@@ -59,36 +77,6 @@ def relative_change(series: np.ndarray) -> float:
 def layer_changes(tr: Trace) -> list[float]:
     """Claim 2: the relative step-to-step change of each layer's R_l, bottom first."""
     return [relative_change(m) for m in tr.mixed]
-
-
-def nearest_pass(pose: np.ndarray, point_m: tuple[float, float], region: tuple[float, float, float, float]) -> int:
-    """Claim 3: the step at which the car comes closest to `point_m`, among the steps after it first
-    left `region` (x0, x1, y0, y1), so that the state at that place carries the variant's memory; the
-    closest step of the whole episode when it never entered the region."""
-    xy = pose[:, :2]
-    inside = (xy[:, 0] >= region[0]) & (xy[:, 0] <= region[1]) & (xy[:, 1] >= region[2]) & (xy[:, 1] <= region[3])
-    distance = np.linalg.norm(xy - np.asarray(point_m), axis=1)  # (T,)
-    if inside.any():
-        first_in = int(np.flatnonzero(inside)[0])
-        out_after = np.flatnonzero(~inside[first_in:])
-        if len(out_after):
-            start = first_in + int(out_after[0])
-            return start + int(np.argmin(distance[start:]))
-    return int(np.argmin(distance))
-
-
-def variant_differences(states: dict[str, list[np.ndarray]]) -> list[float]:
-    """Claim 3: {variant: per layer (K, ...) states at the same places} -> per layer, the mean L1
-    distance between two variants' states over all pairs and places, relative to the mean L1 size."""
-    names = sorted(states)
-    layers = len(states[names[0]])
-    out = []
-    for l in range(layers):
-        size = np.mean([np.abs(states[n][l]).reshape(len(states[n][l]), -1).sum(1).mean() for n in names])
-        pairs = [np.abs(states[a][l] - states[b][l]).reshape(len(states[a][l]), -1).sum(1).mean()
-                 for i, a in enumerate(names) for b in names[i + 1:]]
-        out.append(float(np.mean(pairs) / size) if size > 0 and pairs else float("nan"))
-    return out
 
 
 def turn_classes(actions: np.ndarray) -> np.ndarray:

@@ -25,6 +25,7 @@ from collect.parsing import run_command
 from report import claims as claims_module
 from report import delay as delay_module
 from report.context import Context
+from report.history import changed_verdicts
 from report.config import ReportConfig
 from report.pipeline import collect_data, evaluate_runs, run_specs, train_models
 from train.checkpoint import package_versions
@@ -97,9 +98,14 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float],
         + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
         + f"); this invocation, reusing what was there: {invocation_s / 60:.1f} min.",
         f"- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
-        f"- **Verdicts** follow rules fixed in `report/context.py` before the numbers: a comparison over seeds "
-        "holds when every seed goes the claimed way (a ratio by at least 1%), does not hold when the mean goes the other way, and is "
-        "inconclusive in between.",
+        "- **Verdicts** follow rules fixed in code before the numbers, each able to give \"does not hold\": a "
+        "comparison over seeds (`report/context.py`) holds when every seed goes the claimed way (a ratio by at "
+        "least 1%), does not hold when the mean goes the other way, and is inconclusive in between; the rules "
+        "of claims 2, 3, 5 and 7 are in the docstrings of `report/layers.py`, `report/variants.py`, "
+        "`report/attention.py` and `report/retention.py`. A claim read off a dead layer is inconclusive.",
+        f"- **Networks**: MT-AFA-PredNet with Table 1's preset (3 layers, tau 1.0/1.1/1.3) unless a claim says "
+        f"otherwise; section 4.2's 2-layer network is the `two_layer` preset (tau 1.0/1.3). Each claim names "
+        "the ones it reads.",
         "",
     ]
     if cfg.mode == "quick":
@@ -109,9 +115,13 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float],
     for c in results:
         for statement, verdict, evidence in c.verdicts:
             lines.append(f"| {c.number} | {statement} | **{verdict}** | {evidence} |")
+    lines += ["", f"**Changed since the previous report** (`{cfg.previous}`):", ""]
+    lines += changed_verdicts(cfg.previous, results)
     lines.append("")
     for c in results:
         lines += [f"## {c.number}. {c.title}", "", f"*Paper*: {c.paper}", ""]
+        if c.uses:
+            lines += [f"*Networks*: {c.uses}.", ""]
         for statement, verdict, evidence in c.verdicts:
             lines.append(f"- {statement}: **{verdict}** ({evidence})")
         lines.append("")

@@ -6,15 +6,24 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robot import TRACK_NAMES
+from robot.tracks import VARIANT_REGION
 
 # The tracks of the report: the paper's base closed track, its three variants (section 4.2) and the
 # junction track, where only the action tells which way the image will move.
 REPORT_VARIANTS = ("base", "variant1", "variant2", "variant3", "junction")
 STADIUM_VARIANTS = ("variant1", "variant2", "variant3")
-# The baselines every claim-1 table holds, next to MT-AFA-PredNet (model/ names).
-TRAINED_MODELS = ("mtafa", "prednet", "lstm", "lstm_action")
-# The time-constant presets compared in claim 2 (model.PRESETS names); table1 is the paper's.
+VARIANT_REGION_M = (*VARIANT_REGION.x_range_m, *VARIANT_REGION.y_range_m)
+"""x0, x1, y0, y1 of the region where the variants differ (section 4.2)."""
+# The baselines every claim-1 table holds, next to MT-AFA-PredNet (model/ names). mtafa_noaction is the
+# capacity-matched no-action control (N = 3 units mixed equally); prednet (N = 1) has a third of the
+# parameters.
+TRAINED_MODELS = ("mtafa", "mtafa_noaction", "prednet", "lstm", "lstm_action")
+# The time-constant presets compared in claim 2 (model.PRESETS names); table1 is the paper's. Each is
+# trained at every seed.
 TAU_PRESETS = ("table1", "figures", "tau1")
+# The paper's section 4.2 network (2 layers, N = 3), trained at every seed for the claims of that section
+# (3 and the context probe), next to the 3-layer table1 network.
+SECTION42_PRESET = "two_layer"
 
 
 @dataclass(frozen=True)
@@ -30,11 +39,14 @@ class Budget:
     batch: int
     window: int
     analysis_steps: int
-    """Steps of each held-out episode that the representation analyses (claims 2-5) run over."""
+    """Steps of each held-out episode that the representation analyses (claims 2, 4, 5) run over."""
+    probe_after_steps: int
+    """The context probe (claim 7) follows each drive this many steps after it leaves the variant region
+    (or after a merge of the junction track)."""
     delay_tracks: tuple[str, ...]
-    """Tracks of the delay-compensation drives (section 7)."""
+    """Tracks of the delay-compensation drives (section 8)."""
     delays: tuple[int, ...]
-    """Sensor delays K of section 7 (0, the reference, is always driven)."""
+    """Sensor delays K of section 8 (0, the reference, is always driven)."""
     delay_laps: int
     """Laps per drive (0: drive delay_max_steps steps)."""
     delay_max_steps: int
@@ -45,11 +57,16 @@ BUDGETS = {
     # Every figure and table of the full report in about a minute on 2 cores (README): numbers too small
     # to mean anything.
     "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150,
+                    probe_after_steps=40,
                     delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100),
-    # The committed report: the default training budget of linetracer-train. Delays up to 20: with the
-    # project's controller (a camera look-ahead of 12-20 cm) a delay only starts to cost tracking at about
-    # K = 15 (0.3 s).
-    "full": Budget(episodes=10, steps=1000, train_steps=3000, batch=16, window=12, analysis_steps=1000,
+    # The committed report: the default training budget of linetracer-train. 2000 steps (40 s, 10 m at
+    # 0.25 m/s) from the track's start pose: the car enters the variant region after about 830 steps and
+    # leaves it after about 1130, so every drive has 800 steps after it (the context probe) and passes
+    # the same places of the stadium. 20 episodes per track: 4 held out per track and seed. Delays up to
+    # 20: with the project's controller (a camera look-ahead of 12-20 cm) a delay only starts to cost
+    # tracking at about K = 15 (0.3 s).
+    "full": Budget(episodes=20, steps=2000, train_steps=3000, batch=16, window=12, analysis_steps=1000,
+                   probe_after_steps=300,
                    delay_tracks=TRACK_NAMES, delays=(2, 5, 10, 15, 20), delay_laps=1, delay_max_steps=4000),
 }
 
@@ -69,9 +86,11 @@ class ReportConfig:
     """Seed of the collection."""
     workers: int = 2
     """Training processes run side by side (one torch thread each), and as many linetracer-run drives of
-    section 7 at a time."""
+    section 8 at a time."""
     progress: bool = True
     """Progress bars."""
+    previous: Path | None = Path("docs/report/report.json")
+    """The last committed report's report.json: the report lists the verdicts that changed since."""
 
     @property
     def budget(self) -> Budget:

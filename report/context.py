@@ -23,6 +23,8 @@ from train.evaluate import load_model
 HOLDS, FAILS, OPEN = "holds", "does not hold", "inconclusive"
 MIN_EFFECT = 0.01
 """A ratio must be below 1 - MIN_EFFECT to count as lower: a 0.1% difference is no finding."""
+TRACE_BATCH = 24
+"""Episodes stepped together when traces are made (one batch costs little more than one episode)."""
 @dataclass
 class Claim:
     number: int
@@ -30,6 +32,8 @@ class Claim:
     paper: str
     verdicts: list[tuple[str, str, str]] = field(default_factory=list)
     """(statement, verdict, the numbers it rests on)."""
+    uses: str = ""
+    """Which trained networks (model, preset: number of layers, seeds) the claim reads."""
     body: list[str] = field(default_factory=list)
     """Markdown: tables, figure links, notes."""
     numbers: dict = field(default_factory=dict)
@@ -43,7 +47,7 @@ class Context:
     evaluation: dict
     figure_dir: Path
     delay: dict = field(default_factory=dict)
-    """The delay-compensation drives of `report.delay.run_delays` (section 7)."""
+    """The delay-compensation drives of `report.delay.run_delays` (section 8)."""
     _models: dict = field(default_factory=dict)
     _traces: dict = field(default_factory=dict)
 
@@ -69,11 +73,18 @@ class Context:
         return [int(e) for e in self.model(name)[1]["split"]["train"]]
 
     def trace(self, name: str, episode: int) -> analysis.Trace:
-        key = (name, episode)
-        if key not in self._traces:
-            self._traces[key] = analysis.trace(self.model(name)[0], self.dataset.episode(episode),
-                                               self.cfg.budget.analysis_steps)
-        return self._traces[key]
+        return self.traces(name, [episode])[0]
+
+    def traces(self, name: str, episodes: list[int]) -> list[analysis.Trace]:
+        """The run's traces of `episodes` over the budget's analysis steps; the missing ones are stepped
+        TRACE_BATCH at a time."""
+        missing = [e for e in episodes if (name, e) not in self._traces]
+        for i in range(0, len(missing), TRACE_BATCH):
+            chunk = missing[i:i + TRACE_BATCH]
+            for e, tr in zip(chunk, analysis.trace_batch(self.model(name)[0], [self.dataset.episode(e) for e in chunk],
+                                                         self.cfg.budget.analysis_steps)):
+                self._traces[(name, e)] = tr
+        return [self._traces[(name, e)] for e in episodes]
 
     def forget_traces(self) -> None:
         self._traces.clear()

@@ -1,4 +1,4 @@
-"""Section 7 of the report: does the model's open-loop rollout make up for a delayed camera?
+"""Section 8 of the report: does the model's open-loop rollout make up for a delayed camera?
 
 Every track of the budget x sensor delay K x {delayed, compensated} (and K = 0, undelayed): the controller
 (without exploration noise) drives one lap (at most `delay_max_steps` steps) seeing the observation of K
@@ -112,7 +112,7 @@ def _mean(values: list[float]) -> str:
 def delay_compensation(ctx: Context) -> Claim:
     result = ctx.delay
     setup = result["setup"]
-    claim = Claim(7, "Delay compensation", "not in the paper: the project's own experiment (formerly "
+    claim = Claim(8, "Delay compensation", "not in the paper: the project's own experiment (formerly "
                   "`linetracer-bench live delay`). With the camera K steps late, the controller steering from "
                   f"the model's K-step open-loop prediction recovers at least {GOAL_RECOVERED:.0%} of the "
                   "tracking quality the delay costs.")

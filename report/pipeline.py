@@ -10,13 +10,19 @@ from __future__ import annotations
 
 import json
 import logging
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 
+import torch
+
 from collect.config import CollectConfig
+from collect import open_dataset
 from collect.dataset import Dataset
 from model import build_model
-from report.config import REPORT_VARIANTS, TAU_PRESETS, TRAINED_MODELS, ReportConfig
+from report.config import REPORT_VARIANTS, SECTION42_PRESET, TAU_PRESETS, TRAINED_MODELS, ReportConfig
+from train.checkpoint import load_checkpoint
 from train.config import TrainConfig
 from train.evaluate import evaluate_model, load_model
 from train.pipeline import QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_dataset, train_all
@@ -42,10 +48,11 @@ class RunSpec:
 
 
 def run_specs(cfg: ReportConfig) -> list[RunSpec]:
-    """Every model x seed with the paper's preset, then the other tau presets of MT-AFA-PredNet at the
-    first seed (claim 2)."""
+    """Every model x seed with the paper's preset, then MT-AFA-PredNet with the other tau presets (claim 2)
+    and with section 4.2's 2-layer preset (claims 3 and 7), at every seed."""
     specs = [RunSpec(model, "table1", seed) for seed in cfg.seeds for model in TRAINED_MODELS]
-    specs += [RunSpec("mtafa", preset, cfg.seeds[0]) for preset in TAU_PRESETS if preset != "table1"]
+    specs += [RunSpec("mtafa", preset, seed) for seed in cfg.seeds
+              for preset in (*TAU_PRESETS, SECTION42_PRESET) if preset != "table1"]
     return specs
 
 
@@ -74,35 +81,58 @@ def train_models(cfg: ReportConfig, data: Path) -> tuple[dict[str, Path], bool]:
     return {name: Path(c.out) for name, c in configs.items()}, bool(trained)
 
 
+def evaluated_runs(runs: dict[str, Path]) -> dict[str, Path]:
+    """The runs of claims 1 and 6's tables: every model with the paper's preset. The other presets are
+    read through their representations only (claims 2, 3, 7)."""
+    return {name: path for name, path in runs.items() if name.split("-")[1] == "table1"}
+
+
 def evaluate_runs(cfg: ReportConfig, dataset: Dataset, runs: dict[str, Path]) -> tuple[dict, bool]:
-    """Per run, per track: every metric of `train.evaluate.evaluate_model` on the run's held-out episodes,
-    and copy-last-frame on the same episodes; cached in DIR/evaluation.json, keyed by checkpoint step.
-    Also whether this call evaluated anything."""
+    """Per run of `evaluated_runs`, per track: every metric of `train.evaluate.evaluate_model` on the run's
+    held-out episodes, and copy-last-frame on the same episodes, `cfg.workers` runs side by side (spawned
+    processes of one torch thread); cached in DIR/evaluation.json, keyed by checkpoint step. Also whether
+    this call evaluated anything."""
     cache_path = Path(cfg.out) / "evaluation.json"
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     if cache.get("fingerprint") != dataset.fingerprint():
         cache = {"fingerprint": dataset.fingerprint(), "runs": {}}
-    evaluated = False
-    copy_last_of: dict[tuple[int, ...], dict] = {}  # runs of one seed share their held-out episodes
-    for name, run_dir in runs.items():
-        model, ckpt = load_model(run_dir)
+    todo = {}
+    for name, run_dir in evaluated_runs(runs).items():
         entry = cache["runs"].get(name)
-        if entry and entry["step"] == int(ckpt["step"]):
-            continue
-        evaluated = True
-        val = [int(e) for e in ckpt["split"]["val"]]
-        per_track, copy_last = {}, {}
-        reference = build_model("copy_last", model.config)
-        for track in dataset.variants:
-            ids = [e for e in val if dataset.episode_variants[e] == track]
-            if ids:
-                per_track[track] = evaluate_model(model, dataset, ids, EVAL_HORIZON, EVAL_ROLLOUT_EVERY)
-                if tuple(ids) not in copy_last_of:
-                    copy_last_of[tuple(ids)] = evaluate_model(reference, dataset, ids, EVAL_HORIZON,
-                                                              EVAL_ROLLOUT_EVERY)
-                copy_last[track] = copy_last_of[tuple(ids)]
-        cache["runs"][name] = {"step": int(ckpt["step"]), "val_episodes": val, "tracks": per_track,
-                               "copy_last": copy_last}
-        cache_path.write_text(json.dumps(cache, indent=1))
-        log.info("evaluated %s", name)
-    return cache, evaluated
+        if not (entry and entry["step"] == int(load_checkpoint(run_dir)["step"])):
+            todo[name] = run_dir
+    if not todo:
+        return cache, False
+    data = dataset.path
+    if cfg.workers == 1:
+        done = ((name, _evaluate_run(data, run_dir)) for name, run_dir in todo.items())
+        for name, entry in done:
+            _store(cache, cache_path, name, entry)
+        return cache, True
+    with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = {pool.submit(_evaluate_run, data, run_dir): name for name, run_dir in todo.items()}
+        for future in as_completed(futures):
+            _store(cache, cache_path, futures[future], future.result())
+    return cache, True
+
+
+def _store(cache: dict, path: Path, name: str, entry: dict) -> None:
+    cache["runs"][name] = entry
+    path.write_text(json.dumps(cache, indent=1))
+    log.info("evaluated %s", name)
+
+
+def _evaluate_run(data, run_dir: Path) -> dict:
+    """One run's entry of the evaluation cache (a spawned worker's whole job)."""
+    torch.set_num_threads(1)
+    dataset = open_dataset(data)
+    model, ckpt = load_model(run_dir)
+    val = [int(e) for e in ckpt["split"]["val"]]
+    per_track, copy_last = {}, {}
+    reference = build_model("copy_last", model.config)
+    for track in dataset.variants:
+        ids = [e for e in val if dataset.episode_variants[e] == track]
+        if ids:
+            per_track[track] = evaluate_model(model, dataset, ids, EVAL_HORIZON, EVAL_ROLLOUT_EVERY)
+            copy_last[track] = evaluate_model(reference, dataset, ids, EVAL_HORIZON, EVAL_ROLLOUT_EVERY)
+    return {"step": int(ckpt["step"]), "val_episodes": val, "tracks": per_track, "copy_last": copy_last}

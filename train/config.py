@@ -31,7 +31,8 @@ class TrainConfig:
     N = 1), convlstm_action (one action-conditioned ConvLSTM layer of similar size), lstm, lstm_action or
     copy_last."""
     preset: str = "table1"
-    """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1)."""
+    """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1), wide
+    (table1 with twice the channels), two_layer (section 4.2's 2-layer network, tau 1.0/1.3)."""
     head: str = ""
     """Output head override: direct or residual (empty: the preset's, direct)."""
     pixel_loss: str = ""

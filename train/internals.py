@@ -38,13 +38,22 @@ def step_internals(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
                    steps: int | None = None) -> SequenceInternals:
     """Step `model` from its initial state over frames (1, T, C, H, W) and actions (1, T, A), the first
     `steps` of them (default: all), collecting batch row 0 of every step's prediction and internals."""
+    return step_internals_batch(model, frames[:1], actions[:1], steps)[0]
+
+
+@torch.no_grad()
+def step_internals_batch(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor,
+                         steps: int | None = None) -> list[SequenceInternals]:
+    """`step_internals` of B sequences at once, frames (B, T, C, H, W) and actions (B, T, A): one
+    `SequenceInternals` per row (the rows never mix, so each equals its own run at batch 1)."""
     steps = frames.shape[1] if steps is None else min(steps, frames.shape[1])
-    state = model.init_state(1)
+    batch = frames.shape[0]
+    state = model.init_state(batch)
     predictions: list[np.ndarray] = []
     layers: dict[str, list[list[np.ndarray]]] = {key: [] for key in LAYER_KEYS}
     for k in range(steps):
         prediction, state, internals = model.step(frames[:, k], actions[:, k], state, return_internals=True)
-        predictions.append(prediction[0].cpu().numpy())  # (C, H, W)
+        predictions.append(prediction.cpu().numpy())  # (B, C, H, W)
         if internals is None or not internals.attention:
             continue
         for key, per_layer in layers.items():
@@ -52,6 +61,8 @@ def step_internals(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
             if not per_layer:
                 per_layer.extend([] for _ in values)
             for layer, value in enumerate(values):
-                per_layer[layer].append(value[0].cpu().numpy())
-    stacked = {key: [np.stack(rows) for rows in per_layer] for key, per_layer in layers.items()}  # (T, ...)
-    return SequenceInternals(np.stack(predictions), **stacked)
+                per_layer[layer].append(value.cpu().numpy())  # (B, ...)
+    stacked = {key: [np.stack(rows, 1) for rows in per_layer] for key, per_layer in layers.items()}  # (B, T, ...)
+    pred = np.stack(predictions, 1)  # (B, T, C, H, W)
+    return [SequenceInternals(pred[b], **{key: [v[b] for v in per_layer] for key, per_layer in stacked.items()})
+            for b in range(batch)]

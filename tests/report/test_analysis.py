@@ -16,16 +16,6 @@ def test_relative_change_is_zero_for_a_constant_state_and_scales_with_the_step()
     assert analysis.relative_change(ramp) < analysis.relative_change(ramp[::2])  # bigger steps, more change
 
 
-def test_nearest_pass_waits_until_the_car_has_left_the_region():
-    # The car passes the point first (step 1), then drives through the region, then passes it again.
-    xy = np.array([[1.0, 0.5], [0.0, 0.5], [-1.0, 1.2], [-1.0, 1.2], [1.0, 0.5], [0.02, 0.5], [1.0, 1.0]])
-    pose = np.column_stack([xy, np.zeros(len(xy))])
-    region = (-2.0, -0.5, 1.0, 1.5)
-    assert analysis.nearest_pass(pose, (0.0, 0.5), region) == 5
-    never = pose[[0, 1, 4]]
-    assert analysis.nearest_pass(never, (0.0, 0.5), region) == 1
-
-
 def test_turn_classes_from_the_wheel_commands():
     actions = np.array([[10.0, 10.0], [8.0, 12.0], [12.0, 8.0], [10.0, 10.5], [0.0, 0.0]])
     assert analysis.turn_classes(actions).tolist() == [1, 0, 2, 1, 1]  # left: the right wheel faster
@@ -38,15 +28,6 @@ def test_specialisation_sees_a_unit_switch():
     by_class = analysis.attention_by_class(attention, np.array([0, 0, 2, 2]), analysis.TURN_CLASSES)
     (layer,) = analysis.specialisation(by_class)
     assert layer["switches"] and layer["dominant"] == [1, 2] and layer["max_gap"] == pytest.approx(0.5)
-
-
-def test_variant_differences_zero_for_equal_states_and_larger_where_they_differ():
-    rng = np.random.default_rng(0)
-    a = [rng.random((5, 3, 4)), rng.random((5, 3, 2))]
-    b = [a[0] + 0.5, a[1].copy()]
-    diffs = analysis.variant_differences({"v1": a, "v2": b})
-    assert diffs[1] == 0.0 and diffs[0] > 0.5
-    assert analysis.variant_differences({"v1": a, "v2": [x.copy() for x in a]}) == [0.0, 0.0]
 
 
 def test_linear_probe_separates_separable_classes_and_not_noise():

@@ -1,4 +1,4 @@
-"""Section 7's arithmetic: the recovered fraction of a delay's cost, and the verdict over it."""
+"""Section 8's arithmetic: the recovered fraction of a delay's cost, and the verdict over it."""
 
 import math
 

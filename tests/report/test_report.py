@@ -20,24 +20,26 @@ def quick_report(tmp_path_factory):
 
 def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     text = (quick_report / "report.md").read_text()
-    for number in range(1, 8):
+    for number in range(1, 9):
         assert f"\n## {number}. " in text
     figures = re.findall(r"\]\(figures/([^)]+)\)", text)
     assert len(figures) >= 5
     for name in figures:
         assert (quick_report / "figures" / name).stat().st_size > 1000
     summary = json.loads((quick_report / "report.json").read_text())
-    assert [c["number"] for c in summary["claims"]] == [1, 2, 3, 4, 5, 6, 7]
+    assert [c["number"] for c in summary["claims"]] == [1, 2, 3, 4, 5, 6, 7, 8]
     for claim in summary["claims"]:
         assert claim["verdicts"]
         assert all(v["verdict"] in (HOLDS, FAILS, OPEN) for v in claim["verdicts"])
     assert "Quick mode" in text and "Runtime" in text
-    # Section 7 drives base undelayed, then delayed and compensated at every K of the budget.
+    # Section 8 drives base undelayed, then delayed and compensated at every K of the budget.
     delay = json.loads((quick_report / "delay.json").read_text())
     assert [(r["k"], r["mode"]) for r in delay["rows"]] == [(0, "undelayed"), (15, "delayed"), (15, "compensated")]
     assert "| base | 15 | compensated |" in text and "Recovered fraction" in text
+    assert "Changed since the previous report" in text and "*Networks*: MT-AFA-PredNet two_layer" in text
     specs = run_specs(ReportConfig(out=quick_report, mode="quick"))
-    assert len(specs) == 3 * 4 + 2
+    # 5 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at 3 seeds.
+    assert len(specs) == 3 * 5 + 3 * 3
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
 
 
