@@ -127,6 +127,7 @@ def retention_curves(out_dir: Path, name: str, results: dict[str, dict], delays_
                 ax.plot(delays_s, c, color=color, lw=0.6, alpha=0.35, ls=style)
             ax.plot(delays_s, curves.mean(0), color=color, lw=1.8, ls=style, marker="o", ms=3, label=source)
         ax.axhline(float(np.mean([x["chance"] for x in per_seed])), color="k", ls="--", lw=0.8, label="chance")
+        ax.axvline(0.0, color="0.5", lw=0.8)  # left of it the context is still in view (the positive control)
         ax.set_ylim(0, 1.02)
         ax.set_xlabel("time since leaving the region / the merge (s)")
         ax.set_ylabel("held-out probe accuracy")

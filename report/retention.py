@@ -8,11 +8,14 @@ the same d: every layer's whole recurrent state (each unit's output R^d_l and Co
 frame, and the LSTM baselines' hidden and cell state. The same on the junction track: which branch was
 taken (the passing loop or the straight), d steps after the branches merged.
 
-Retention of a source, per seed: the first probed d at which its accuracy is no longer above chance by
-two binomial standard errors of the tested drives (the last d + 1 when it never drops: "at least").
+Retention of a source, per seed: the first probed d >= 0 at which its accuracy is no longer above chance
+by two binomial standard errors of the tested drives (the last d + 1 when it never drops: "at least").
 The rule, fixed here before any number: the claim holds when in every seed the top layer's retention is
 longer than layer 1's and than the frame's; it does not hold when the mean over seeds is not longer than
-either; inconclusive in between.
+either; inconclusive in between. A positive control was added after the first full report: the same
+probe before the exit (IN_VIEW_DELAYS), where the context is in the frame; when the frame cannot be read
+there in at least half the seeds, the probe lacks the power to say anything and the verdict is
+inconclusive.
 """
 
 from __future__ import annotations
@@ -31,6 +34,10 @@ CONTEXT_TRACKS = ("base", *STADIUM_VARIANTS)
 """The classes of the variant probe: the base track is a variant too (its region is straight)."""
 PROBE_DELAYS = (0, 5, 10, 20, 30, 50, 75, 100, 150, 200, 250, 300)
 """Steps after the exit at which the probe is trained and tested (0.02 s each; up to 6 s)."""
+IN_VIEW_DELAYS = (-100, -50, -25)
+"""The positive control, before the exit: the last half of the variant region, where the lines differ in the
+frame, and the last 0.5 m of a merge, where the camera sees the other line join from one side or the other.
+A probe that cannot read the context even there has no power to find it afterwards."""
 TRAIN_SPREAD = 5
 """The probe at d trains on the training drives' states at d .. d + TRAIN_SPREAD - 1 (more samples of the
 same memory); it is tested at d only."""
@@ -119,35 +126,39 @@ def probe_curves(train: dict[str, list[np.ndarray]], train_y: np.ndarray, test: 
     return curves
 
 
+def threshold(chance: float, tested: int) -> float:
+    """Chance + 2 binomial standard errors of `tested` drives."""
+    return chance + 2 * float(np.sqrt(chance * (1 - chance) / max(tested, 1)))
+
+
 def retention(curve: list[float], chance: float, tested: int, delays: list[int]) -> int:
-    """The first probed delay whose accuracy is not above chance + 2 binomial standard errors of `tested`
-    drives; delays[-1] + 1 when the information never drops below it."""
-    threshold = chance + 2 * np.sqrt(chance * (1 - chance) / max(tested, 1))
+    """The first probed delay d >= 0 whose accuracy is not above `threshold`; delays[-1] + 1 when the
+    information never drops below it (the in-view delays d < 0 do not count)."""
     for d, a in zip(delays, curve):
-        if a <= threshold:
+        if d >= 0 and a <= threshold(chance, tested):
             return d
     return delays[-1] + 1
 
 
 def probe_delays(ctx: Context) -> list[int]:
-    return [d for d in PROBE_DELAYS if d <= ctx.cfg.budget.probe_after_steps]
+    return [*IN_VIEW_DELAYS, *(d for d in PROBE_DELAYS if d <= ctx.cfg.budget.probe_after_steps)]
 
 
 def _drives(ctx: Context, episodes: list[int], kind: str) -> list[tuple[int, int, int]]:
     """(episode, start step, label) of every usable drive: the variant probe starts at the region's exit,
     the junction probe at each merge's."""
-    need = probe_delays(ctx)[-1] + TRAIN_SPREAD
+    need, before = probe_delays(ctx)[-1] + TRAIN_SPREAD, -IN_VIEW_DELAYS[0]
     out = []
     for e in episodes:
         ep = ctx.dataset.episode(e)
         if kind == "variant":
             k0 = region_exit(ep[keys.POSE], VARIANT_REGION_M)
-            if k0 is not None and k0 + need <= len(ep[keys.POSE]):
+            if k0 is not None and before <= k0 and k0 + need <= len(ep[keys.POSE]):
                 out.append((e, k0, CONTEXT_TRACKS.index(ctx.dataset.episode_variants[e])))
         else:
             for k0, label in merge_passes(ep, list(ctx.dataset.vocab[keys.VOCAB_JUNCTION]),
                                           list(ctx.dataset.vocab[keys.VOCAB_LINE])):
-                if k0 + need <= len(ep[keys.POSE]):
+                if before <= k0 and k0 + need <= len(ep[keys.POSE]):
                     out.append((e, k0, label))
     return out
 
@@ -188,14 +199,18 @@ def probe_run(ctx: Context, name: str, seed: int, kind: str, lstm_names: dict[st
     delays = probe_delays(ctx)
     curves = probe_curves(train, train_y, test, test_y, classes, seed, len(delays))
     chance = float(np.bincount(test_y, minlength=classes).max() / len(test_y))
+    in_view = [a for d, a in zip(delays, curves["frame"]) if d < 0]
     return {"curves": curves, "chance": chance, "tested": int(len(test_y)), "trained": int(len(train_y)),
-            "retention": {s: retention(c, chance, len(test_y), delays) for s, c in curves.items()}}
+            "retention": {s: retention(c, chance, len(test_y), delays) for s, c in curves.items()},
+            "probe_reads": bool(max(in_view) > threshold(chance, len(test_y)))}
 
 
 def context_retention(ctx: Context) -> Claim:
     claim = Claim(7, "Longer-term context (the title claim)", "Title, sections 3.2 and 5: the multiple "
                   "time-scales keep longer-term context; the slow upper layers hold what the robot went "
-                  "through after the input has forgotten it.")
+                  "through after the input has forgotten it.",
+                  uses=f"MT-AFA-PredNet table1 (3 layers) and {SECTION42_PRESET} (2 layers), and the LSTM and LSTM + "
+                       "action baselines, each at every seed")
     seeds = ctx.cfg.seeds
     lstm = {f"{MODEL_LABEL[m]}": m for m in LSTM_MODELS}
     delays = probe_delays(ctx)
@@ -206,8 +221,12 @@ def context_retention(ctx: Context) -> Claim:
         f"({', '.join(CONTEXT_TRACKS)}) it had just driven; on the junction track, d steps after a merge, "
         "whether it came down the passing loop. The frames after the exit are the same line on every track. "
         "Sources: each layer's whole state (every unit's R^d_l and ConvLSTM cell), the raw frame, and the "
-        "LSTM baselines' (h, c) of the same seed. Retention: the first d at which the accuracy is no longer "
-        "above chance + 2 binomial standard errors of the tested drives (\">\" when it never drops).", ""]
+        "LSTM baselines' (h, c) of the same seed. Retention: the first d >= 0 at which the accuracy is no longer "
+        "above chance + 2 binomial standard errors of the tested drives (\">\" when it never drops). The "
+        f"delays d = {', '.join(map(str, IN_VIEW_DELAYS))} are the positive control, before the exit, while the "
+        "context is still in view (the last half of the region; the last 0.5 m of the merge, where the other "
+        "line joins from one side): when even the frame cannot be read there in most seeds, the probe has no "
+        "power and the verdict is inconclusive.", ""]
     results: dict[str, dict] = {}
     for preset in ("table1", SECTION42_PRESET):
         for kind in ("variant", "junction"):
@@ -265,6 +284,10 @@ def retention_verdict(rows: list[dict], top: str, delays: list[int]) -> tuple[st
         return ", ".join(_ret_text(v, delays) for v in values)
 
     evidence = f"retention (steps) per seed: top {text(tops)}; layer 1 {text(bottoms)}; frame {text(frames)}"
+    reads = [x.get("probe_reads", True) for x in rows]
+    evidence += f"; the frame read in view in {sum(reads)} of {len(rows)} seeds"
+    if 2 * sum(reads) <= len(rows):
+        return OPEN, evidence
     if all(longer):
         return HOLDS, evidence
     if np.mean(tops) <= np.mean(bottoms) or np.mean(tops) <= np.mean(frames):

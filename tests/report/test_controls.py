@@ -68,6 +68,7 @@ def test_retention_is_the_first_delay_at_chance_and_the_rule_can_fail():
     assert retention([0.9, 0.9, 0.3, 0.9], 0.25, 48, delays) == 20
     assert retention([0.9, 0.9, 0.9, 0.9], 0.25, 48, delays) == 31
     assert retention([0.3, 0.9, 0.9, 0.9], 0.25, 48, delays) == 0
+    assert retention([0.2, 0.9, 0.3], 0.25, 48, [-50, 0, 10]) == 10  # in-view delays (d < 0) do not count
 
     def rows(top, bottom, frame):
         return [{"retention": {"layer 3": t, "layer 1": b, "frame": f}} for t, b, f in zip(top, bottom, frame)]
@@ -76,6 +77,8 @@ def test_retention_is_the_first_delay_at_chance_and_the_rule_can_fail():
     assert retention_verdict(rows([10, 10], [20, 20], [0, 0]), "layer 3", delays)[0] == FAILS
     assert retention_verdict(rows([0, 0], [0, 0], [0, 0]), "layer 3", delays)[0] == FAILS  # nothing kept anywhere
     assert retention_verdict(rows([30, 15], [20, 20], [0, 0]), "layer 3", delays)[0] == OPEN  # one seed of two
+    blind = [dict(r, probe_reads=False) for r in rows([10, 10], [20, 20], [0, 0])]
+    assert retention_verdict(blind, "layer 3", delays)[0] == OPEN  # a probe that cannot read in view: no power
 
 
 def test_attention_gap_rule_needs_the_references_beaten():
@@ -93,7 +96,8 @@ def test_unit_image_difference_zero_for_identical_units():
     assert unit_image_difference([same]) == [0.0]
     differ = same.copy()
     differ[:, 1] = 0.0
-    assert unit_image_difference([differ])[0] == pytest.approx(2 / 3)  # 2 of 3 pairs differ by the full size
+    # Pairs differ by 12, 12 and 0 pixels (mean 8); the units average 8 (12, 0, 12): a difference of 1.
+    assert unit_image_difference([differ])[0] == pytest.approx(1.0)
 
 
 def test_batched_internals_and_state_features_equal_batch_one():

@@ -28,7 +28,7 @@ def test_recovered_fraction_is_the_share_of_the_cost_won_back_and_nan_below_the_
     # Track b: the delay costs 0.005 cm (< 0.01) and no losses: nothing to recover, whatever compensation did.
     assert math.isnan(fractions["cross_cm"][1]) and math.isnan(fractions["losses"][1])
     claim = delay_compensation(_Ctx(result))
-    assert claim.number == 7 and claim.verdicts[0][1] == HOLDS and math.isclose(claim.numbers["recovered_min"], 0.5)
+    assert claim.number == 8 and claim.verdicts[0][1] == HOLDS and math.isclose(claim.numbers["recovered_min"], 0.5)
 
 
 def test_verdict_fails_when_compensation_wins_back_little_and_is_open_without_a_cost():
