@@ -85,7 +85,8 @@ def action_modulation(ctx: Context) -> Claim:
         spec, by_turn = _gaps(attention, classes)
         spec_untrained, _ = _gaps(np.concatenate(untrained_attention), classes)
         spec_shuffled, _ = _gaps(attention, np.concatenate(shuffled))
-        by_branch = analysis.attention_by_class(attention, np.concatenate(branch), tuple(ctx.dataset.vocab[keys.VOCAB_BRANCH]))
+        branches = tuple(ctx.dataset.vocab[keys.VOCAB_BRANCH])
+        by_branch = analysis.attention_by_class(attention, np.concatenate(branch), branches)
         trained_diff = np.nanmean([unit_image_difference(tr.unit_images) for tr in traces], 0).tolist()
         untrained_diff = np.nanmean([unit_image_difference(tr.unit_images) for tr in untrained], 0).tolist()
         rows.append({"seed": s, "by_turn": by_turn, "by_branch": by_branch, "specialisation": spec,

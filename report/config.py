@@ -36,6 +36,8 @@ class Budget:
     """Control steps per episode (0.02 s each)."""
     train_steps: int
     """Optimizer steps of every trained model."""
+    validations: int
+    """Validations of each training run (on whole held-out episodes): its checkpoints' history."""
     batch: int
     window: int
     analysis_steps: int
@@ -54,9 +56,9 @@ class Budget:
 
 
 BUDGETS = {
-    # Every figure and table of the full report in about a minute on 2 cores (README): numbers too small
+    # Every figure and table of the full report in about 1.5 minutes on 2 cores (README): numbers too small
     # to mean anything.
-    "quick": Budget(episodes=2, steps=150, train_steps=30, batch=8, window=12, analysis_steps=150,
+    "quick": Budget(episodes=2, steps=150, train_steps=30, validations=1, batch=8, window=12, analysis_steps=150,
                     probe_after_steps=40,
                     delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100),
     # The committed report: the default training budget of linetracer-train. 2000 steps (40 s, 10 m at
@@ -65,7 +67,7 @@ BUDGETS = {
     # the same places of the stadium. 20 episodes per track: 4 held out per track and seed. Delays up to
     # 20: with the project's controller (a camera look-ahead of 12-20 cm) a delay only starts to cost
     # tracking at about K = 15 (0.3 s).
-    "full": Budget(episodes=20, steps=2000, train_steps=3000, batch=16, window=12, analysis_steps=1000,
+    "full": Budget(episodes=20, steps=2000, train_steps=3000, validations=4, batch=16, window=12, analysis_steps=1000,
                    probe_after_steps=300,
                    delay_tracks=TRACK_NAMES, delays=(2, 5, 10, 15, 20), delay_laps=1, delay_max_steps=4000),
 }
@@ -78,8 +80,8 @@ class ReportConfig:
     out: Path = Path("runs/report")
     """Everything lands here: data.zarr, runs/, figures/*.png and report.md."""
     mode: str = "full"
-    """full: the committed report (23 min on 2 cores, 17 of them training: docs/report/report.md); quick:
-    the same pipeline on a tiny budget (about a minute)."""
+    """full: the committed report (75 min on 2 cores, 52 of them training 24 runs: docs/report/report.md);
+    quick: the same pipeline on a tiny budget (about two minutes)."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds of every trained model (the spread of claim 1 and 6)."""
     data_seed: int = 0

@@ -135,4 +135,5 @@ def retention_curves(out_dir: Path, name: str, results: dict[str, dict], delays_
         ax.legend(fontsize=7, loc="upper right")
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
+    fig.tight_layout()
     return _save(fig, out_dir, name)

@@ -120,7 +120,8 @@ def _seed_rows(ctx: Context, preset: str, seed: int) -> tuple[dict | None, dict]
     states = unit_states(ctx.model(name)[0], [ctx.dataset.episode(e) for e, _ in drives], [s for _, s in drives])
     info["example"] = {"episodes": [e for e, _ in drives], "steps": [s for _, s in drives], "labels": labels.tolist(),
                        "states": states}
-    return {"seed": seed, "layers": differences(states, labels, seed), **{k: v for k, v in info.items() if k != "example"}}, info
+    counts = {k: v for k, v in info.items() if k != "example"}
+    return {"seed": seed, "layers": differences(states, labels, seed), **counts}, info
 
 
 def line_variants(ctx: Context) -> Claim:
@@ -161,8 +162,8 @@ def line_variants(ctx: Context) -> Claim:
                        "| seed | drives (skipped) | " + " | ".join(f"layer {l + 1}" for l in range(layers)) + " |",
                        "|---|---:|" + "---:|" * layers]
         for r in rows:
-            claim.body.append(f"| {r['seed']} | {r['drives']} ({r['skipped']}) | " + " | ".join(
-                f"{x['between']:.3f} / {x['within']:.3f} / {x['excess']:+.3f} / {x['p']:.3f}" for x in r["layers"]) + " |")
+            cells = [f"{x['between']:.3f} / {x['within']:.3f} / {x['excess']:+.3f} / {x['p']:.3f}" for x in r["layers"]]
+            claim.body.append(f"| {r['seed']} | {r['drives']} ({r['skipped']}) | " + " | ".join(cells) + " |")
         claim.body.append("")
         differ = [any(x["p"] < P_MAX for x in r["layers"]) for r in rows]
         claim.verdicts.append((f"{preset}: at matched places after the region the variants' states differ more than "

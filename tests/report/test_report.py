@@ -11,10 +11,14 @@ from report.pipeline import run_specs
 from report.config import ReportConfig
 
 
+# One seed: the pipeline end to end at a third of the default's cost (the rules over seeds: test_controls.py).
+SEEDS = ["--seeds", "0"]
+
+
 @pytest.fixture(scope="module")
 def quick_report(tmp_path_factory):
     out = tmp_path_factory.mktemp("report")
-    assert main(["--out", str(out), "--mode", "quick", "--no-progress"]) == 0
+    assert main(["--out", str(out), "--mode", "quick", "--no-progress", *SEEDS]) == 0
     return out
 
 
@@ -37,9 +41,9 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     assert [(r["k"], r["mode"]) for r in delay["rows"]] == [(0, "undelayed"), (15, "delayed"), (15, "compensated")]
     assert "| base | 15 | compensated |" in text and "Recovered fraction" in text
     assert "Changed since the previous report" in text and "*Networks*: MT-AFA-PredNet two_layer" in text
-    specs = run_specs(ReportConfig(out=quick_report, mode="quick"))
-    # 5 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at 3 seeds.
-    assert len(specs) == 3 * 5 + 3 * 3
+    specs = run_specs(ReportConfig(out=quick_report, mode="quick", seeds=(0,)))
+    # 5 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at the one seed.
+    assert len(specs) == 5 + 3
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
 
 
@@ -50,7 +54,7 @@ def test_second_run_reuses_data_models_and_evaluation(quick_report):
     delay = (quick_report / "delay.json").stat().st_mtime_ns
     stages = json.loads((quick_report / "stage_timings.json").read_text())
     assert set(stages) == {"collect", "train", "evaluate", "delay"} and stages["train"] > 0
-    assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress"]) == 0
+    assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress", *SEEDS]) == 0
     assert {p: p.stat().st_mtime_ns for p in runs} == before
     assert (quick_report / "evaluation.json").stat().st_mtime_ns == evaluation
     assert (quick_report / "delay.json").stat().st_mtime_ns == delay
