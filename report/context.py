@@ -25,6 +25,8 @@ MIN_EFFECT = 0.01
 """A ratio must be below 1 - MIN_EFFECT to count as lower: a 0.1% difference is no finding."""
 TRACE_BATCH = 24
 """Episodes stepped together when traces are made (one batch costs little more than one episode)."""
+
+
 @dataclass
 class Claim:
     number: int

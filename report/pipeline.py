@@ -69,8 +69,8 @@ def _train_config(cfg: ReportConfig, spec: RunSpec, data: Path) -> TrainConfig:
     run_dir = Path(cfg.out) / "runs" / spec.name
     return TrainConfig(data=data, out=run_dir, steps=budget.train_steps, seed=spec.seed, model=spec.model,
                        preset=spec.preset, batch=budget.batch, window=budget.window,
-                       eval_every=max(budget.train_steps // budget.validations, 1), log_every=0, rerun="none", threads=1,
-                       progress=False)
+                       eval_every=max(budget.train_steps // budget.validations, 1), log_every=0, rerun="none",
+                       threads=1, progress=False)
 
 
 def train_models(cfg: ReportConfig, data: Path) -> tuple[dict[str, Path], bool]:
