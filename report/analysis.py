@@ -7,7 +7,9 @@ what it would compute online on the same drive. `trace` keeps, for every step k,
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -46,15 +48,41 @@ def trace_batch(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], s
     """`trace` of several episodes stepped as one batch (each from the zero state; a shorter episode is
     padded with its last frame and cut back to its own length: the model is causal)."""
     lengths = [len(ep[keys.IMAGE]) if steps is None else min(steps, len(ep[keys.IMAGE])) for ep in episodes]
-    length = max(lengths)
-    frames = frames_to_tensor(np.stack([pad_rows(ep[keys.IMAGE], length) for ep in episodes]))  # (B, T, 1, H, W)
-    actions = torch.from_numpy(np.stack([pad_rows(ep[keys.ACTION], length) for ep in episodes]).astype(np.float32))
+    frames, actions = batch_inputs(episodes, max(lengths))
     out = []
     for stepped, n in zip(step_internals_batch(model, frames, actions), lengths):
         out.append(Trace([m[:n] for m in stepped.mixed], [u[:n] for u in stepped.unit_outputs],
                          [i[:n] for i in stepped.unit_images], np.stack(stepped.attention, axis=1)[:n],
                          stepped.predictions[:n, 0]))  # attention (T, L, N)
     return out
+
+
+def batch_inputs(episodes: list[dict[str, np.ndarray]], length: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The episodes' frames (B, length, 1, H, W) and actions (B, length, A) as one batch, each cut or padded
+    with `pad_rows`."""
+    frames = frames_to_tensor(np.stack([pad_rows(ep[keys.IMAGE], length) for ep in episodes]))  # (B, T, 1, H, W)
+    actions = np.stack([pad_rows(ep[keys.ACTION], length) for ep in episodes]).astype(np.float32)  # (B, T, A)
+    return frames, torch.from_numpy(actions)
+
+
+@torch.no_grad()
+def states_at(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], wanted: list[list[int]],
+              read: Callable[[Any, int], Any]) -> list[list[Any]]:
+    """Step `model` over the episodes as one batch, each from the zero state; for episode b, `read(state, b)`
+    of the state after frame k, for every k in wanted[b] (in that order)."""
+    length = max(max(ks) for ks in wanted) + 1
+    frames, actions = batch_inputs(episodes, length)
+    at_step: dict[int, list[int]] = {}
+    for b, ks in enumerate(wanted):
+        for k in ks:
+            at_step.setdefault(k, []).append(b)
+    read_at: list[dict[int, Any]] = [{} for _ in episodes]
+    state = model.init_state(len(episodes))
+    for k in range(length):
+        _, state, _ = model.step(frames[:, k], actions[:, k], state)
+        for b in at_step.get(k, ()):
+            read_at[b][k] = read(state, b)
+    return [[read_at[b][k] for k in ks] for b, ks in enumerate(wanted)]
 
 
 def pad_rows(array: np.ndarray, length: int) -> np.ndarray:

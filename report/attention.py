@@ -24,12 +24,12 @@ import torch
 from collect import keys
 from model import build_model
 from report import analysis, figures
+from report.config import DT_S
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
 
 GAP_MIN = 0.1
 REFERENCE_FACTOR = 2.0
 IMAGE_DIFF_MIN = 0.1
-DT_S = 0.02
 
 
 def unit_image_difference(unit_images: list[np.ndarray]) -> list[float]:

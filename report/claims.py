@@ -11,14 +11,13 @@ import torch
 from collect import keys
 from report import analysis, figures
 from report.attention import action_modulation
-from report.config import REPORT_VARIANTS
+from report.config import DT_S, REPORT_VARIANTS
 from report.context import FAILS, HOLDS, OPEN, Claim, Context, mean_sd, overall, ratio_text, seed_comparison
 from report.layers import slower_layers
 from report.retention import context_retention
 from report.variants import line_variants
-from train.trainer import frames_to_tensor
+from train.evaluate import evaluate_model
 
-DT_S = 0.02
 MODEL_LABELS = {"copy_last": "copy-last-frame", "mtafa": "MT-AFA-PredNet",
                 "mtafa_noaction": "MT-AFA-PredNet without action (N = 3)", "prednet": "PredNet (N = 1, no action)",
                 "lstm": "LSTM", "lstm_action": "LSTM + action"}
@@ -189,24 +188,23 @@ def ego_motion(ctx: Context) -> Claim:
     return claim
 
 
-@torch.no_grad()
 def shuffled_action_errors(ctx: Context, name: str) -> dict[str, float]:
-    """The run's next-frame MSE on its held-out episodes (frames 1.., as train/evaluate.py scores them) with
-    every episode's actions shifted by SHUFFLE_SHIFT of its length: on all frames and on junction frames."""
-    model = ctx.model(name)[0]
-    sums = {"all": [0.0, 0], "junction": [0.0, 0]}
-    for e in ctx.val_episodes(name):
-        ep = ctx.dataset.episode(e)
-        frames = frames_to_tensor(ep[keys.IMAGE][None])  # (1, T, 1, H, W)
-        actions = np.roll(ep[keys.ACTION], int(SHUFFLE_SHIFT * len(ep[keys.ACTION])), axis=0)
-        predictions = model(frames, torch.from_numpy(actions.astype(np.float32))[None]).predictions  # (1, T, 1, H, W)
-        squared = ((predictions[0, 1:, 0] - frames[0, 1:, 0]) ** 2).numpy()  # (T-1, H, W)
-        at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0
-        sums["all"][0] += float(squared.sum())
-        sums["all"][1] += squared.size
-        sums["junction"][0] += float(squared[at_junction].sum())
-        sums["junction"][1] += int(at_junction.sum()) * squared[0].size
-    return {k: v[0] / max(v[1], 1) for k, v in sums.items()}
+    """`evaluate_model`'s next-frame MSE of the run on its held-out episodes, on all frames and on junction
+    frames, with every episode's actions shifted by SHUFFLE_SHIFT of its length."""
+    scores = evaluate_model(_ShiftedActions(ctx.model(name)[0]), ctx.dataset, ctx.val_episodes(name), 0, 1)
+    return {"all": scores["mse_soft"], "junction": scores["junction_mse_soft"]}
+
+
+class _ShiftedActions(torch.nn.Module):
+    """A predictor fed, instead of each sequence's actions, the same actions shifted in time (circularly)
+    by SHUFFLE_SHIFT of the sequence: real commands at the wrong moments."""
+
+    def __init__(self, model: torch.nn.Module):
+        super().__init__()
+        self.inner = model
+
+    def forward(self, frames: torch.Tensor, actions: torch.Tensor):
+        return self.inner(frames, actions.roll(int(SHUFFLE_SHIFT * actions.shape[1]), dims=1))
 
 
 CLAIMS = (prediction_quality, slower_layers, line_variants, scenario_coding, action_modulation, ego_motion,

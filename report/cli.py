@@ -15,7 +15,6 @@ import logging
 import os
 import platform
 import time
-from dataclasses import asdict
 from pathlib import Path
 
 import torch
@@ -97,14 +96,14 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float],
         f"{os.cpu_count()} CPUs and {cfg.workers} training processes ("
         + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
         + f"); this invocation, reusing what was there: {invocation_s / 60:.1f} min.",
-        f"- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
+        "- **Versions**: " + ", ".join(f"{k} {v}" for k, v in sorted(versions.items())) + ".",
         "- **Verdicts** follow rules fixed in code before the numbers, each able to give \"does not hold\": a "
         "comparison over seeds (`report/context.py`) holds when every seed goes the claimed way (a ratio by at "
         "least 1%), does not hold when the mean goes the other way, and is inconclusive in between; the rules "
         "of claims 2, 3, 5 and 7 are in the docstrings of `report/layers.py`, `report/variants.py`, "
         "`report/attention.py` and `report/retention.py`. A claim read off a dead layer is inconclusive.",
-        f"- **Networks**: MT-AFA-PredNet with Table 1's preset (3 layers, tau 1.0/1.1/1.3) unless a claim says "
-        f"otherwise; section 4.2's 2-layer network is the `two_layer` preset (tau 1.0/1.3). Each claim names "
+        "- **Networks**: MT-AFA-PredNet with Table 1's preset (3 layers, tau 1.0/1.1/1.3) unless a claim says "
+        "otherwise; section 4.2's 2-layer network is the `two_layer` preset (tau 1.0/1.3). Each claim names "
         "the ones it reads.",
         "",
     ]

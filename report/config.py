@@ -6,12 +6,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robot import TRACK_NAMES
+from robot.sim import SimConfig
 from robot.tracks import VARIANT_REGION
 
 # The tracks of the report: the paper's base closed track, its three variants (section 4.2) and the
 # junction track, where only the action tells which way the image will move.
 REPORT_VARIANTS = ("base", "variant1", "variant2", "variant3", "junction")
 STADIUM_VARIANTS = ("variant1", "variant2", "variant3")
+DT_S = SimConfig().control_dt_s
+"""The control period of the recorded drives (0.02 s): one dataset step."""
 VARIANT_REGION_M = (*VARIANT_REGION.x_range_m, *VARIANT_REGION.y_range_m)
 """x0, x1, y0, y1 of the region where the variants differ (section 4.2)."""
 # The baselines every claim-1 table holds, next to MT-AFA-PredNet (model/ names). mtafa_noaction is the

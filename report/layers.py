@@ -20,14 +20,13 @@ import torch
 
 from collect import keys
 from report import analysis, figures
-from report.config import SECTION42_PRESET, TAU_PRESETS
+from report.config import DT_S, SECTION42_PRESET, TAU_PRESETS
 from report.context import FAILS, HOLDS, OPEN, Claim, Context, ratio_text, seed_comparison
 from train.activity import layer_activity
 from train.trainer import frames_to_tensor
 
 ALIVE_STD_RATIO = 0.02
 """A layer whose R_l moves less than 2% of layer 1's is dead (the shipped model's old layer 3: 0.01%)."""
-DT_S = 0.02
 
 
 def run_activity(ctx: Context, name: str) -> dict:

@@ -25,10 +25,9 @@ import torch
 
 from collect import keys
 from report import figures
-from report.analysis import linear_probe, pad_rows
-from report.config import SECTION42_PRESET, STADIUM_VARIANTS, VARIANT_REGION_M
+from report.analysis import linear_probe, states_at
+from report.config import DT_S, SECTION42_PRESET, STADIUM_VARIANTS, VARIANT_REGION_M
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
-from train.trainer import frames_to_tensor
 
 CONTEXT_TRACKS = ("base", *STADIUM_VARIANTS)
 """The classes of the variant probe: the base track is a variant too (its region is straight)."""
@@ -76,26 +75,11 @@ def merge_passes(episode: dict, junction_names: list[str], line_names: list[str]
     return out
 
 
-@torch.no_grad()
 def state_features(model: torch.nn.Module, episodes: list[dict], wanted: list[list[int]]) -> list[dict[str, np.ndarray]]:
-    """Step `model` over the episodes as one batch (each from the zero state) and keep, at the steps
-    `wanted[b]` of episode b, its state after seeing frame k: per source name, (K_b, D) features."""
-    length = max(max(w) for w in wanted) + 1
-    frames = np.stack([pad_rows(ep[keys.IMAGE], length) for ep in episodes])  # (B, T, H, W)
-    actions = np.stack([pad_rows(ep[keys.ACTION], length) for ep in episodes]).astype(np.float32)  # (B, T, A)
-    frame_t = frames_to_tensor(frames)  # (B, T, 1, H, W)
-    action_t = torch.from_numpy(actions)
-    rows: list[dict[int, dict[str, np.ndarray]]] = [{} for _ in episodes]
-    at_step: dict[int, list[int]] = {}
-    for b, ks in enumerate(wanted):
-        for k in ks:
-            at_step.setdefault(k, []).append(b)
-    state = model.init_state(len(episodes))
-    for k in range(length):
-        _, state, _ = model.step(frame_t[:, k], action_t[:, k], state)
-        for b in at_step.get(k, ()):
-            rows[b][k] = _sources(state, b)
-    return [{name: np.stack([rows[b][k][name] for k in ks]) for name in rows[b][ks[0]]} for b, ks in enumerate(wanted)]
+    """Per episode b, its state after frame k for k in wanted[b] (`analysis.states_at`): per source name,
+    (K_b, D) features."""
+    read = states_at(model, episodes, wanted, _sources)
+    return [{name: np.stack([r[name] for r in rows]) for name in rows[0]} for rows in read]
 
 
 def _sources(state, b: int) -> dict[str, np.ndarray]:
@@ -239,7 +223,7 @@ def context_retention(ctx: Context) -> Claim:
                     per_seed.append({"seed": s, **r})
             results[f"{preset}/{kind}"] = {"per_seed": per_seed, "delays": delays}
     png = figures.retention_curves(ctx.figure_dir, "context_retention.png", results,
-                                   [d * 0.02 for d in delays])
+                                   [d * DT_S for d in delays])
     claim.body.append(f"![probe accuracy against time since the variant region and the merge](figures/{png})\n")
     for key, r in results.items():
         preset, kind = key.split("/")

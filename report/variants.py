@@ -28,8 +28,7 @@ from report import figures
 from report.config import SECTION42_PRESET, VARIANT_REGION_M
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
 from report.retention import CONTEXT_TRACKS, region_exit
-from report.analysis import pad_rows
-from train.trainer import frames_to_tensor
+from report.analysis import states_at
 
 VARIANT_POINT = (0.0, 0.5)
 """Where the paper compares the variants' representations (on the bottom straight, driving east)."""
@@ -40,7 +39,6 @@ MATCH_M = 0.02
 MATCH_DEG = 15.0
 P_MAX = 0.05
 PERMUTATIONS = 2000
-DT_S = 0.02
 
 
 def matched_steps(pose: np.ndarray, exit_step: int) -> list[int] | None:
@@ -58,22 +56,16 @@ def matched_steps(pose: np.ndarray, exit_step: int) -> list[int] | None:
     return out
 
 
-@torch.no_grad()
 def unit_states(model: torch.nn.Module, episodes: list[dict], wanted: list[list[int]]) -> list[list[np.ndarray]]:
     """Per episode, per layer, (K, N, C_l, h, w) GU outputs R^d_l after frame k for k in wanted[b]
-    (Eq 9), the episodes stepped as one batch from the zero state."""
-    length = max(max(w) for w in wanted) + 1
-    frames = frames_to_tensor(np.stack([pad_rows(ep[keys.IMAGE], length) for ep in episodes]))  # (B, T, 1, H, W)
-    actions = torch.from_numpy(np.stack([pad_rows(ep[keys.ACTION], length) for ep in episodes]).astype(np.float32))
-    rows: list[dict[int, list[np.ndarray]]] = [{} for _ in episodes]
-    state = model.init_state(len(episodes))
+    (Eq 9; `analysis.states_at`)."""
     n = model.config.num_units
-    for k in range(length):
-        _, state, _ = model.step(frames[:, k], actions[:, k], state)
-        for b, ks in enumerate(wanted):
-            if k in ks:
-                rows[b][k] = [u[b].view(n, -1, *u.shape[-2:]).numpy().copy() for u in state.unit_outputs]
-    return [[np.stack([rows[b][k][l] for k in ks]) for l in range(len(rows[b][ks[0]]))] for b, ks in enumerate(wanted)]
+
+    def units(state, b: int) -> list[np.ndarray]:
+        return [u[b].view(n, -1, *u.shape[-2:]).numpy().copy() for u in state.unit_outputs]  # (N, C_l, h, w)
+
+    read = states_at(model, episodes, wanted, units)
+    return [[np.stack([r[l] for r in rows]) for l in range(len(rows[0]))] for rows in read]
 
 
 def differences(states: list[list[np.ndarray]], labels: np.ndarray, seed: int) -> list[dict]:

@@ -4,16 +4,15 @@ print a summary and write a PNG of the floor with the start pose, regions and ju
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import tyro
 
 from robot.command import run_command
 from robot.family import FamilyConfig, turn_radii_m
 from robot.floor import write_png
-from robot.track import Track, TrackError, check_floor_size, rasterize
+from robot.track import Track, check_floor_size, rasterize
 from robot.tracks import resolve_track
 
 PROG = "linetracer-track"

@@ -121,7 +121,8 @@ def rollout_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
 @torch.no_grad()
 def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[int], horizon: int,
                    every: int) -> dict:
-    """Every metric of one model over `episode_ids`."""
+    """Every metric of one model over `episode_ids`; open-loop rollouts up to `horizon` (0: none, and
+    `model` needs only `forward`)."""
     everything, junction, changed = _Sums.zero(), _Sums.zero(), _Sums.zero()
     per_variant: dict[str, _Sums] = {}
     rms = []
@@ -145,10 +146,11 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         changed.add(soft_sq, binary_sq, moved)
         # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
         rms.append((np.sqrt(soft_sq.sum()) / len(truth), np.sqrt(binary_sq.sum()) / len(truth)))
-        s, b, n = rollout_errors(model, frames[0], actions, horizon, every)
-        roll_soft += s
-        roll_binary += b
-        roll_starts += n
+        if horizon > 0:  # horizon 0: next-frame scores only (the rollouts step the model at batch 1)
+            s, b, n = rollout_errors(model, frames[0], actions, horizon, every)
+            roll_soft += s
+            roll_binary += b
+            roll_starts += n
     activity = None
     if has_layers(model):
         # Over every held-out episode (grouped by length), the whole episode from the zero state.

@@ -5,8 +5,6 @@ the config."""
 import subprocess
 import sys
 
-import pytest
-
 from collect.cli import main
 from collect.config import CollectConfig
 from collect.parsing import parse

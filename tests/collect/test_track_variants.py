@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from collect import DatasetError, keys, open_dataset, run
+from collect import DatasetError, keys, open_dataset
 from collect.cli import main as collect_main
 from collect.config import CollectConfig, plan_episodes
 from collect.inspect import format_summary, summarize

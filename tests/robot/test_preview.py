@@ -3,8 +3,6 @@ import struct
 import subprocess
 import sys
 
-import pytest
-
 from robot import make_track
 from robot.preview import main
 

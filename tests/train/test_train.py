@@ -10,7 +10,7 @@ from model import MODEL_NAMES
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.cli import main as train_main
 from train.config import TrainConfig
-from train.evaluate import EvalConfig, load_model
+from train.evaluate import EvalConfig, evaluate_model, load_model
 from train.evaluate import run as evaluate
 from train.trainer import TrainingError, frames_to_tensor, run
 
@@ -163,6 +163,20 @@ def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
             predictions = model(frames_to_tensor(frames[None]), actions).predictions[0, :, 0].double().numpy()
         sq += sum(((predictions[k] - frames[k]) ** 2).sum() for k in range(every, len(frames) - horizon + 1, every))
     assert report["models"]["mtafa"]["rollout_mse_soft"][0] == pytest.approx(sq / (starts * frames[0].size), rel=1e-4)
+    # Horizon 0: the same next-frame scores without a rollout, from a model that only has `forward`.
+
+    class ForwardOnly(torch.nn.Module):
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+
+        def forward(self, frames, actions):
+            return self.inner(frames, actions)
+
+    plain = evaluate_model(ForwardOnly(model), ds, report["episodes"], 0, 1)
+    assert plain["mse_soft"] == pytest.approx(report["models"]["mtafa"]["mse_soft"])
+    assert plain["junction_mse_soft"] == pytest.approx(report["models"]["mtafa"]["junction_mse_soft"], nan_ok=True)
+    assert plain["frames"]["rollout_starts"] == 0 and plain["rollout_mse_soft"] == []
     for m in report["models"].values():
         assert len(m["rollout_mse_soft"]) == horizon and all(math.isfinite(v) for v in m["rollout_mse_soft"])
     assert report["goals"] and {g["baseline"] for g in report["goals"]} >= {"copy_last", "prednet"}
