@@ -15,7 +15,7 @@ from report.attention import gap_verdict, unit_image_difference
 from report.context import FAILS, HOLDS, OPEN, Claim
 from report.history import changed_verdicts
 from report.retention import merge_passes, region_exit, retention, retention_verdict, state_features
-from report.variants import PLACES, differences, matched_steps
+from report.variants import PLACES, differences, matched_steps, unit_states
 from train.internals import step_internals, step_internals_batch
 
 REGION = (-2.0, -0.5, 1.0, 1.5)
@@ -116,6 +116,9 @@ def test_batched_internals_and_state_features_equal_batch_one():
     alone = state_features(model, episodes[:1], [[2, 5]])
     assert set(feats[0]) == {"layer 1", "layer 2"} and feats[1]["layer 2"].shape[0] == 1
     assert np.allclose(feats[0]["layer 2"], alone[0]["layer 2"], atol=1e-6)
+    units = unit_states(model, episodes[:2], [[3, 8], [5]])
+    assert [u.shape for u in units[0]] == [(2, 3, 4, 8, 12), (2, 3, 8, 4, 6)]  # (K, N, C_l, h, w) per layer
+    assert np.allclose(units[1][1], unit_states(model, episodes[1:2], [[5]])[0][1], atol=1e-6)
     traces = analysis.trace_batch(model, episodes[:2] + [{k: v[:6] for k, v in episodes[2].items()}])
     assert [len(t.predictions) for t in traces] == [9, 9, 6]
 
