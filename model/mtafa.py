@@ -47,6 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.config import ModelConfig
+from model.fused import Geometry, Parameters, SequenceFunction, State, run_sequence, trace_sequence
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
                              sequence_loss, squared_pixel_error)
 
@@ -122,7 +123,39 @@ class MTAFAPredNet(nn.Module):
         """frames (B, T, C, H, W) in [0, 1], actions (B, T, A) in rad/s -> predictions (B, T, C, H, W).
 
         `state` (default: the zero state) continues an earlier chunk: the `SequenceOutput.state` of a chunk
-        that ended at frames[:, 0] of this one (consecutive chunks share one frame, scored once)."""
+        that ended at frames[:, 0] of this one (consecutive chunks share one frame, scored once).
+
+        Computed by model/fused.py, whose backward is written out; `forward_stepwise` is the same sequence
+        as `step` after `step`, left to autograd (the readable form, and the one for gradients w.r.t. the
+        frames)."""
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        if frames.requires_grad:
+            return self.forward_stepwise(frames, actions, state)
+        if state is None:
+            state = self.init_state(frames.shape[0], frames.device, frames.dtype)
+        attention = self._attention(actions)  # (B, T, L, N)
+        params = self._fused_parameters()
+        inv_tau = frames.new_tensor([1.0 / tau for tau in cfg.taus])  # (L,)
+        flat_state = [*state.unit_outputs, *state.cells, *state.mixed, state.prediction]
+        L = cfg.num_layers
+        if torch.is_grad_enabled():
+            outputs = SequenceFunction.apply(self._geometry, frames, attention, inv_tau, *params.flat(), *flat_state)
+            predictions, layer_errors, squared = outputs[:3]
+            final = PredNetState(tuple(outputs[3:3 + L]), tuple(outputs[3 + L:3 + 2 * L]),
+                                 tuple(outputs[3 + 2 * L:3 + 3 * L]), outputs[3 + 3 * L])
+        else:
+            predictions, layer_errors, squared, (units, cells, mixed, prediction) = run_sequence(
+                self._geometry, frames, attention, inv_tau, params,
+                State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+            final = PredNetState(tuple(units), tuple(cells), tuple(mixed), prediction)
+        squared = squared if cfg.pixel_loss == "squared" else None
+        return SequenceOutput(predictions=predictions, loss=sequence_loss(layer_errors, self.layer_weights, squared),
+                              layer_errors=layer_errors, state=final)
+
+    def forward_stepwise(self, frames: torch.Tensor, actions: torch.Tensor,
+                         state: PredNetState | None = None) -> SequenceOutput:
+        """`forward` as the two halves of `step`, one time step after another, for autograd."""
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         batch, steps = frames.shape[:2]
@@ -151,6 +184,36 @@ class MTAFAPredNet(nn.Module):
         return SequenceOutput(predictions=torch.stack(predictions, 1),  # (B, T, C, H, W)
                               loss=sequence_loss(layer_errors, self.layer_weights, squared), layer_errors=layer_errors,
                               state=state)
+
+    @torch.no_grad()
+    def trace(self, frames: torch.Tensor, actions: torch.Tensor) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
+        """Per layer, every step's R_l(t + 1) (B, T, C_l, h, w) and X_l(t) (B, T, A_l, h, w; the frame at the
+        bottom) from the zero state: the `mixed` and `targets` that `step(..., return_internals=True)` returns
+        step after step, at the cost of a forward."""
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        state = self.init_state(frames.shape[0], frames.device, frames.dtype)
+        return trace_sequence(self._geometry, frames, self._attention(actions), frames.new_tensor(
+            [1.0 / tau for tau in cfg.taus]), self._fused_parameters(),
+            State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+
+    @property
+    def _geometry(self) -> Geometry:
+        cfg = self.config
+        return Geometry(num_layers=cfg.num_layers, num_units=cfg.num_units, unit_channels=cfg.unit_channels,
+                        target_channels=cfg.target_channels, padding=cfg.padding, pool=cfg.pool_size, head=cfg.head,
+                        detach_targets=cfg.detach_targets, exact_layers=tuple(tau == 1.0 for tau in cfg.taus))
+
+    def _fused_parameters(self) -> Parameters:
+        return Parameters(
+            target_weights=tuple(self._target_weights()),
+            target_biases=tuple(conv.bias for conv in self.target_convs),
+            prediction_weights=tuple(conv.weight for conv in self.prediction_convs),
+            prediction_biases=tuple(conv.bias for conv in self.prediction_convs),
+            gate_weights=tuple(conv.weight for conv in self.gate_convs),
+            gate_biases=tuple(conv.bias for conv in self.gate_convs),
+            deconv_weights=tuple(conv.weight for conv in self.deconvs),
+            deconv_biases=tuple(conv.bias for conv in self.deconvs))
 
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: PredNetState,
              return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:

@@ -29,24 +29,14 @@ def layer_activity(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
     """frames (B, T, 1, H, W), actions (B, T, A), each sequence from the zero state -> per-layer lists
     (bottom first) `temporal_std`, `temporal_std_ratio` (to layer 1) and `constant_target_channels`
     and `constant_channels` (per-channel booleans); layer 1's entries, the frame's, are None."""
-    was_training = model.training
-    model.eval()
-    state = model.init_state(frames.shape[0], frames.device, frames.dtype)
-    mixed_seq, target_seq = [], []
-    for t in range(frames.shape[1]):
-        _, state, internals = model.step(frames[:, t], actions[:, t], state, return_internals=True)
-        mixed_seq.append([m.clone() for m in internals.mixed])  # R_l(t + 1)
-        target_seq.append([x.clone() for x in internals.targets])  # X_l(t)
-    model.train(was_training)
+    mixed_seq, target_seq = model.trace(frames, actions)  # R_l(t + 1), X_l(t) per layer, (B, T, C_l, h, w)
     temporal_std, constant, masks = [], [], []
-    for l in range(len(mixed_seq[0])):
-        mixed = torch.stack([step[l] for step in mixed_seq], 1)  # (B, T, C_l, h, w)
+    for l, (mixed, targets) in enumerate(zip(mixed_seq, target_seq)):
         temporal_std.append(float(mixed.std(1).mean()))
         if l == 0:
             constant.append(None)
             masks.append(None)
             continue
-        targets = torch.stack([step[l] for step in target_seq], 1)  # (B, T, C_l, h, w)
         spread = (targets.amax(1) - targets.amin(1)).amax(dim=(0, 2, 3))  # (C_l,) largest temporal range
         constant.append(float((spread < CONSTANT_RANGE).float().mean()))
         masks.append((spread < CONSTANT_RANGE).tolist())

@@ -1,0 +1,170 @@
+"""model/fused.py's hand-written backward against autograd through `forward_stepwise` (today's form of the
+model, step after step): the same predictions, losses and gradients of every parameter, on every preset and
+option, and the same state to carry on."""
+
+import dataclasses
+import gc
+import weakref
+
+import pytest
+import torch
+
+from model import PRESETS, ModelConfig, build_model
+from model.convs import KernelConv, UnrolledConv, make_conv, make_deconv
+from model.fused import _Forward
+from tests.model.helpers import random_sequences, randomised
+
+CASES = {
+    "table1": ("mtafa", PRESETS["table1"]),
+    "figures": ("mtafa", PRESETS["figures"]),
+    "tau1": ("mtafa", PRESETS["tau1"]),
+    "wide": ("mtafa", PRESETS["wide"]),
+    "two_layer": ("mtafa", PRESETS["two_layer"]),
+    "prednet": ("prednet", PRESETS["table1"]),
+    "noaction": ("mtafa_noaction", PRESETS["table1"]),
+    "residual": ("mtafa", dataclasses.replace(PRESETS["table1"], head="residual")),
+    "absolute": ("mtafa", dataclasses.replace(PRESETS["table1"], pixel_loss="absolute")),
+    "paper_loss": ("mtafa", dataclasses.replace(PRESETS["table1"], detach_targets=False, target_bias=True,
+                                                unit_norm_targets=False)),
+    "one_layer": ("mtafa", ModelConfig(target_channels=(1,), unit_channels=(4,), taus=(1.5,),
+                                       layer_loss_weights=(1.0,))),
+    "kernel5": ("mtafa", ModelConfig(kernel_size=5, padding=2, image_shape=(8, 12))),
+}
+
+
+def _grads(loss: torch.Tensor, model: torch.nn.Module) -> dict[str, torch.Tensor]:
+    names, params = zip(*model.named_parameters())
+    grads = torch.autograd.grad(loss, params, allow_unused=True)
+    return {n: torch.zeros_like(p) if g is None else g for n, p, g in zip(names, params, grads)}
+
+
+def _assert_same_grads(expected: dict, got: dict) -> None:
+    for name, g in expected.items():
+        scale = float(g.abs().max()) + 1e-12
+        torch.testing.assert_close(got[name] / scale, g / scale, rtol=0, atol=1e-5, msg=name)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_forward_and_gradients_equal_autograd(case):
+    name, config = CASES[case]
+    model = randomised(build_model(name, config))
+    frames, actions = random_sequences(3, 7, model.config, seed=1)
+    reference = model.forward_stepwise(frames, actions)
+    fused = model(frames, actions)
+    torch.testing.assert_close(fused.predictions, reference.predictions, rtol=0, atol=1e-5)
+    torch.testing.assert_close(fused.layer_errors, reference.layer_errors, rtol=0, atol=1e-5)
+    torch.testing.assert_close(fused.loss, reference.loss, rtol=1e-6, atol=0)
+    _assert_same_grads(_grads(reference.loss, model), _grads(fused.loss, model))
+
+
+@pytest.mark.parametrize("case", ["table1", "residual"])
+def test_gradients_through_the_final_state_and_a_carried_state(case):
+    """Open-loop training steps on from the final state, and streams start from a carried one: gradients flow
+    into and out of the sequence's state as through autograd's."""
+    name, config = CASES[case]
+    model = randomised(build_model(name, config))
+    frames, actions = random_sequences(2, 9, model.config, seed=2)
+    with torch.no_grad():
+        carried = model.forward_stepwise(frames[:, :4], actions[:, :4]).state
+
+    def loss_of(forward):
+        out = forward(frames[:, 3:], actions[:, 3:], carried)
+        prediction, state, _ = model.step(out.state.prediction, actions[:, -1], out.state)  # fed its own frame
+        return out.loss + ((prediction - frames[:, -1]) ** 2).mean() + out.state.cells[1].square().mean()
+
+    _assert_same_grads(_grads(loss_of(model.forward_stepwise), model), _grads(loss_of(model.forward), model))
+
+
+def test_a_state_that_needs_gradients_gets_them():
+    model = randomised(build_model("mtafa", PRESETS["table1"]))
+    frames, actions = random_sequences(2, 5, model.config, seed=3)
+
+    def state_grads(forward):
+        state = model.init_state(2)
+        # Layer 1's units are not read (tau = 1: R^d is the ConvLSTM output); every cell is.
+        units = [u.add(0.1).requires_grad_() for u in state.unit_outputs[1:]]
+        cells = [c.add(0.1).requires_grad_() for c in state.cells]
+        state = state._replace(unit_outputs=(state.unit_outputs[0], *units), cells=tuple(cells))
+        return torch.autograd.grad(forward(frames, actions, state).loss, units + cells)
+
+    for expected, got in zip(state_grads(model.forward_stepwise), state_grads(model.forward)):
+        torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-7)
+
+
+def test_no_grad_forward_equals_the_graph_forward_and_trace_equals_steps():
+    model = randomised(build_model("mtafa", PRESETS["figures"]))
+    frames, actions = random_sequences(2, 6, model.config, seed=4)
+    with torch.no_grad():
+        plain = model(frames, actions)
+    graph = model(frames, actions)
+    assert torch.equal(plain.predictions, graph.predictions) and torch.equal(plain.loss, graph.loss.detach())
+    mixed, targets = model.trace(frames, actions)
+    state = model.init_state(2)
+    with torch.no_grad():
+        for t in range(6):
+            _, state, internals = model.step(frames[:, t], actions[:, t], state, return_internals=True)
+            for l in range(model.config.num_layers):
+                torch.testing.assert_close(mixed[l][:, t], internals.mixed[l], rtol=0, atol=1e-5)
+                torch.testing.assert_close(targets[l][:, t], internals.targets[l], rtol=0, atol=1e-5)
+
+
+def test_a_sequence_frees_its_buffers_without_the_garbage_collector():
+    """An output held by its own graph node would be a reference cycle through C++: the buffers of every
+    training step would stay (this leaked 17 GB in a run before it was fixed)."""
+    model = build_model("mtafa", PRESETS["table1"])
+    frames, actions = random_sequences(2, 5, model.config)
+    created = []
+    original = _Forward.__init__
+
+    def spy(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        created.append(weakref.ref(self))
+
+    gc.disable()
+    try:
+        _Forward.__init__ = spy
+        out = model(frames, actions)
+        out.loss.backward()
+        del out
+        assert created and created[0]() is None
+        out = model(frames, actions)  # never backpropagated: freed with the graph
+        del out
+        assert created[1]() is None
+    finally:
+        _Forward.__init__ = original
+        gc.enable()
+
+
+@pytest.mark.parametrize("shape, channels, kernel", [((8, 12), (4, 1), 3), ((2, 3), (24, 96), 3), ((4, 6), (8, 8), 5)])
+def test_unrolled_convolution_is_the_convolution(shape, channels, kernel):
+    """The two forms of model/convs.py compute the same map and the same gradients as torch's convolution (in
+    float64, so that float32's rounding in another summation order does not blur a real difference)."""
+    gen = torch.Generator().manual_seed(0)
+    c_in, c_out = channels
+    weight = torch.randn(c_out, c_in, kernel, kernel, generator=gen, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(c_out, generator=gen, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(5, c_in, *shape, generator=gen, dtype=torch.float64, requires_grad=True)
+    y = torch.nn.functional.conv2d(x, weight, bias, padding=kernel // 2)
+    gy = torch.randn_like(y)
+    gx, gw, gb = torch.autograd.grad(y, (x, weight, bias), gy)
+    for conv in (UnrolledConv(weight, bias, shape, shape, kernel // 2), KernelConv(weight, bias, shape, kernel // 2)):
+        with torch.no_grad():
+            for got, expected in ((conv(x), y), (conv.input_grad(gy), gx), *zip(conv.weight_grad(x, gy), (gw, gb))):
+                torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-10)
+    assert isinstance(make_conv(weight, bias, (2, 3), 1), UnrolledConv)
+    assert isinstance(make_conv(torch.zeros(48, 10, 3, 3), None, (8, 12), 1), KernelConv)
+
+
+def test_unrolled_deconvolution_is_the_transposed_convolution():
+    gen = torch.Generator().manual_seed(1)
+    weight = torch.randn(8, 4, 2, 2, generator=gen, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(4, generator=gen, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(3, 8, 4, 6, generator=gen, dtype=torch.float64, requires_grad=True)
+    y = torch.nn.functional.conv_transpose2d(x, weight, bias, stride=2)
+    gy = torch.randn_like(y)
+    gx, gw, gb = torch.autograd.grad(y, (x, weight, bias), gy)
+    conv = make_deconv(weight, bias, (4, 6), 2)
+    assert isinstance(conv, UnrolledConv)
+    with torch.no_grad():
+        for got, expected in ((conv(x), y), (conv.input_grad(gy), gx), *zip(conv.weight_grad(x, gy), (gw, gb))):
+            torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-10)
