@@ -21,6 +21,7 @@ from pybullet_utils import bullet_client
 
 from robot.car import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT, CASTER_JOINT, CarSpec, car_urdf, shipped_urdf_path
 from robot.floor import write_floor
+from robot.probe import FloorProbe, probe_points_car
 from robot.sensors import CameraSpec, LineSensorSpec
 from robot.track import DEFAULT_RASTER_RES_M, Track, TrackRaster, rasterize
 
@@ -201,44 +202,16 @@ class Simulator:
         return cmd
 
     # --- sensing --------------------------------------------------------------------------------
-    # The car stands level on a flat floor, so where each pixel ray and each sensor meets the floor is
-    # fixed in the car frame (`CameraSpec.footprint_car`) and only the planar pose moves it. Sensing is
-    # then one 2x3 affine map and one lookup in the raster: the camera agreement test checks this
-    # against PyBullet's full 3D render of the same pose.
+    # Sensing is one lookup of car-frame probe points, moved by the planar pose, in the boolean raster
+    # (`robot.probe`); `robot.view.FloorView` reads other floors with the same points.
     def _build_probe(self) -> None:
-        cam, car = self.config.camera, self.config.car
-        foot = cam.footprint_car(cam.mount_m[2] + car.wheel_radius_m).reshape(-1, 2).T  # (2, H*W)
-        points = np.concatenate([foot, self.config.line_sensors.points_car().T], axis=1)  # (2, H*W+3)
-        # Car-frame points in raster cells as complex numbers: rotating by yaw and moving to the pose is
-        # z * e^(i yaw) + t, two elementwise operations. (A 2x3 @ 3xK matmul goes through BLAS, whose
-        # buffers push the physics engine's data out of the cache: the next physics step ran 7% slower.)
-        self._probe = (points[0] + 1j * points[1]) / self.raster.res_m  # (K,) complex
-        reach = float(np.hypot(*points).max()) + 0.01
-        (ox, oy), (sx, sy) = self.raster.origin_m, self.raster.size_m
-        # Poses inside this box keep every probe point on the raster (no clamping needed).
-        self._safe_box = (ox + reach, ox + sx - reach, oy + reach, oy + sy - reach)
-        self._cell_max = np.array([[self.raster.cells.shape[1] - 1], [self.raster.cells.shape[0] - 1]])
-        self._cells_flat = self.raster.cells.astype(np.uint8).ravel()
-        self._row_stride = int(self.raster.cells.shape[1])
-        self._image_shape = (cam.rows, cam.cols)
-        self._pixels = cam.rows * cam.cols
-
-    def _probe_floor(self, x: float, y: float, yaw: float) -> np.ndarray:
-        """(K,) uint8: which probe points (camera pixels, then sensors) see line at pose (x, y, yaw)."""
-        r = self.raster
-        ox, oy = r.origin_m
-        inv = 1.0 / r.res_m
-        z = self._probe * complex(math.cos(yaw), math.sin(yaw))  # (K,) rotated, in cells
-        z += complex((x - ox) * inv, (y - oy) * inv)
-        i, j = z.real.astype(np.intp), z.imag.astype(np.intp)  # (K,) column, row (truncation = floor here)
-        x0, x1, y0, y1 = self._safe_box
-        if not (x0 < x < x1 and y0 < y < y1):
-            # Near or past the painted area's edge: clamp to the border cells, which are floor.
-            np.clip(i, 0, self._cell_max[0, 0], out=i)
-            np.clip(j, 0, self._cell_max[1, 0], out=j)
-        j *= self._row_stride
-        j += i
-        return self._cells_flat.take(j)
+        cfg = self.config
+        probe = FloorProbe(self.raster.cells, self.raster.origin_m, self.raster.res_m,
+                           probe_points_car(cfg.camera, cfg.line_sensors, cfg.car))
+        # Bound once: (x, y, yaw) -> (K,) uint8, which probe points (camera pixels, then sensors) see line.
+        self._probe_floor = probe.read
+        self._image_shape = (cfg.camera.rows, cfg.camera.cols)
+        self._pixels = cfg.camera.rows * cfg.camera.cols
 
     def _planar_pose(self) -> tuple[float, float, float, tuple]:
         # PyBullet reports the base's centre of mass; the car frame is the axle midpoint behind it.
