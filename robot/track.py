@@ -1,4 +1,4 @@
-"""Tracks: lines on the floor as polylines with a width, named regions and junctions.
+"""Tracks: lines on the floor as polylines with a width, named regions, junctions and marks.
 
 A track is pure geometry (numpy only). The simulator paints it into a floor texture, the camera and the
 line sensors read the same geometry through a boolean raster (`TrackRaster`), and the env uses
@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from robot.marks import NO_MARK, Mark, mark_cells
 
 DEFAULT_WIDTH_M = 0.025
 # Raster cell size: a tenth of the line width keeps the painted edge within 1 mm of the exact one.
@@ -122,6 +124,9 @@ class Track:
     # What a generator drew to make this track (e.g. `robot.family.procedural_track`: seed, width,
     # dashes, radius, wiggles, forks, crossings); JSON-able, empty for hand-made tracks.
     drawn: dict = field(default_factory=dict)
+    # Painted patches beside the lines (`robot.marks.Mark`; the cue-delay task's cues and probes). A mark's
+    # id is its index here.
+    marks: tuple[Mark, ...] = ()
     _segments: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -136,6 +141,22 @@ class Track:
             raise TrackError(f"track {self.name!r}: main_line {self.main_line!r} is not one of {names}")
         if not all(math.isfinite(v) for v in self.start_pose):
             raise TrackError(f"track {self.name!r}: start_pose contains NaN")
+        object.__setattr__(self, "marks", tuple(self.marks))
+        for k, mark in enumerate(self.marks):
+            if not isinstance(mark, Mark):
+                raise TrackError(f"track {self.name!r}: marks[{k}] is not a Mark")
+            if mark.line not in names:
+                raise TrackError(f"track {self.name!r}: marks[{k}] lies on line {mark.line!r}, not one of {names}")
+            line = self.lines[names.index(mark.line)]
+            if not line.closed and mark.s_m + mark.length_m > line.length_m:
+                raise TrackError(f"track {self.name!r}: marks[{k}] runs past the end of line {mark.line!r} "
+                                 f"(s_m {mark.s_m:.3f} + length_m {mark.length_m} > {line.length_m:.3f} m)")
+            if line.closed and mark.s_m >= line.length_m:
+                raise TrackError(f"track {self.name!r}: marks[{k}] s_m {mark.s_m:.3f} is not below the length of "
+                                 f"closed line {mark.line!r} ({line.length_m:.3f} m)")
+            if mark.inner_m <= line.width_m / 2:
+                raise TrackError(f"track {self.name!r}: marks[{k}] inner_m {mark.inner_m} touches its line "
+                                 f"(half width {line.width_m / 2:g} m)")
         seg_a, seg_b, seg_line, seg_s0 = [], [], [], []
         for index, line in enumerate(self.lines):
             v = line.vertices_m
@@ -236,6 +257,7 @@ class Track:
                 {"name": j.name, "center_m": list(j.center_m), "radius_m": j.radius_m, "kind": j.kind}
                 for j in self.junctions
             ],
+            **({"marks": [m.to_dict() for m in self.marks]} if self.marks else {}),
             **({"drawn": dict(self.drawn)} if self.drawn else {}),
         }
 
@@ -274,13 +296,17 @@ class Track:
                 Junction(j["name"], tuple(j["center_m"]), float(j.get("radius_m", 0.2)), j.get("kind", "fork"))
                 for j in data.get("junctions", [])
             )
+            raw_marks = data.get("marks", [])
+            if not isinstance(raw_marks, list) or not all(isinstance(m, dict) for m in raw_marks):
+                raise TrackError(f"{source}: 'marks' must be a list of objects")
+            marks = tuple(Mark.from_dict(m) for m in raw_marks)
             drawn = data.get("drawn", {})
             if not isinstance(drawn, dict):
                 raise TrackError(f"{source}: 'drawn' must be a JSON object, got {type(drawn).__name__}")
             return Track(
                 name=str(data.get("name", source)), lines=tuple(lines),
                 start_pose=tuple(float(v) for v in start), regions=regions, junctions=junctions,
-                main_line=str(data.get("main_line", "")), drawn=dict(drawn),
+                main_line=str(data.get("main_line", "")), drawn=dict(drawn), marks=marks,
             )
         except TrackError as err:
             raise TrackError(f"{source}: {err}" if not str(err).startswith(source) else str(err)) from None
@@ -353,9 +379,51 @@ def check_floor_size(track: Track, res_m: float = DEFAULT_RASTER_RES_M,
 
 def rasterize(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float = ARENA_MARGIN_M) -> TrackRaster:
     """Paint every line of `track` into a boolean grid: a cell is line when its centre lies within
-    width/2 of the polyline (and, for dashed lines, in an "on" part)."""
+    width/2 of the polyline (and, for dashed lines, in an "on" part); then its marks, line-coloured (a
+    cell whose centre lies in the mark's rectangle). A mark that covers a line cell is a `TrackError`."""
     nx, ny = check_floor_size(track, res_m, margin_m)
     x_min, y_min, _, _ = track.bounds_m(margin_m)
+    cells = _paint_lines(track, (x_min, y_min), res_m, (ny, nx))
+    marks = list(_mark_cells(track, (x_min, y_min), res_m, (ny, nx)))
+    for k, rows, cols, inside in marks:  # against the lines alone, before any mark is painted
+        if (cells[rows, cols] & inside).any():
+            raise TrackError(f"track {track.name!r}: marks[{k}] ({track.marks[k].role} of pair "
+                             f"{track.marks[k].pair}) covers a line")
+    for _, rows, cols, inside in marks:
+        cells[rows, cols] |= inside
+    return TrackRaster(cells=cells, origin_m=(x_min, y_min), res_m=res_m)
+
+
+def rasterize_mark_ids(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float = ARENA_MARGIN_M) -> np.ndarray:
+    """(NY, NX) int16: which mark (its index in `track.marks`) each cell of `rasterize(track, res_m, margin_m)`
+    belongs to, `NO_MARK` (-1) where none. Marks that share a cell are a `TrackError`."""
+    nx, ny = check_floor_size(track, res_m, margin_m)
+    if len(track.marks) > np.iinfo(np.int16).max:
+        raise TrackError(f"track {track.name!r}: {len(track.marks)} marks, more than an int16 id holds")
+    x_min, y_min, _, _ = track.bounds_m(margin_m)
+    ids = np.full((ny, nx), NO_MARK, dtype=np.int16)
+    for k, rows, cols, inside in _mark_cells(track, (x_min, y_min), res_m, (ny, nx)):
+        block = ids[rows, cols]
+        clash = block[inside & (block != NO_MARK)]
+        if clash.size:
+            raise TrackError(f"track {track.name!r}: marks[{k}] and marks[{int(clash[0])}] overlap")
+        block[inside] = k
+    return ids
+
+
+def _mark_cells(track: Track, origin_m: tuple[float, float], res_m: float, shape: tuple[int, int]):
+    """(mark index, rows, cols, inside) for every mark of `track` on the grid (see `robot.marks.mark_cells`)."""
+    for k, mark in enumerate(track.marks):
+        line = track.line(mark.line)
+        found = mark_cells(line.vertices_m, line.closed, mark, origin_m, res_m, shape)
+        if found is not None:
+            yield (k, *found)
+
+
+def _paint_lines(track: Track, origin_m: tuple[float, float], res_m: float, shape: tuple[int, int]) -> np.ndarray:
+    """(NY, NX) bool: the cells of the grid whose centres lie on a line of `track`."""
+    x_min, y_min = origin_m
+    ny, nx = shape
     cells = np.zeros((ny, nx), dtype=bool)
     for line in track.lines:
         half = line.width_m / 2
@@ -390,4 +458,4 @@ def rasterize(track: Track, res_m: float = DEFAULT_RASTER_RES_M, margin_m: float
                 on &= _dash_mask(line, s_start + u * seg_len)
             cells[iy0:iy1, ix0:ix1] |= on
             s_start += seg_len
-    return TrackRaster(cells=cells, origin_m=(x_min, y_min), res_m=res_m)
+    return cells
