@@ -6,6 +6,7 @@ section 4.2 / Figure 8), where the top straight bends differently. `junction` ad
 whose forks show the camera the same image while the car may take either branch (paper, section 4.1).
 `random` draws a smooth closed loop from a seed, sometimes dashed. `procedural` draws a track of the
 line family in `robot.family` (width, dashes, tight turns, wiggles, forks, crossings) from a seed.
+`cue_delay` draws a loop of long straights with cue -> probe mark pairs beside the line (`robot.cue`).
 
 `resolve_track` is the one reading of a user's track argument: a built-in name or a .json file.
 """
@@ -18,12 +19,13 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.cue import CueDelayConfig, cue_delay_track
 from robot.family import FamilyConfig, procedural_track
 from robot.track import DEFAULT_WIDTH_M, Junction, Line, Region, Track, TrackError, load_track_json
 
-TRACK_NAMES = ("base", "variant1", "variant2", "variant3", "junction", "random", "procedural")
+TRACK_NAMES = ("base", "variant1", "variant2", "variant3", "junction", "random", "procedural", "cue_delay")
 # The built-in tracks drawn from a seed (the others ignore it).
-SEEDED_TRACK_NAMES = ("random", "procedural")
+SEEDED_TRACK_NAMES = ("random", "procedural", "cue_delay")
 VARIANT_REGION = Region("variant_region", (-2.0, -0.5), (1.0, 1.5))
 
 # Stadium geometry (metres): bottom straight at y=_Y_BOTTOM, top straight at y=_Y_TOP.
@@ -164,9 +166,9 @@ def random_track(seed: int, min_radius_m: float = 0.3, dash_probability: float =
     )
 
 
-def make_track(name: str, seed: int = 0, family: FamilyConfig | None = None) -> Track:
-    """A built-in track by name (`TRACK_NAMES`); `seed` only matters for `random` and `procedural`,
-    `family` (default `FamilyConfig()`) only for `procedural`."""
+def make_track(name: str, seed: int = 0, family: FamilyConfig | None = None, cue: CueDelayConfig | None = None) -> Track:
+    """A built-in track by name (`TRACK_NAMES`); `seed` only matters for `SEEDED_TRACK_NAMES`, `family`
+    (default `FamilyConfig()`) only for `procedural`, `cue` (default `CueDelayConfig()`) only for `cue_delay`."""
     if name in ("base", "variant1", "variant2", "variant3"):
         return stadium_track(name)
     if name == "junction":
@@ -175,6 +177,8 @@ def make_track(name: str, seed: int = 0, family: FamilyConfig | None = None) -> 
         return random_track(seed)
     if name == "procedural":
         return procedural_track(seed, family or FamilyConfig())
+    if name == "cue_delay":
+        return cue_delay_track(seed, cue or CueDelayConfig())
     raise ValueError(f"unknown track {name!r}; valid tracks: {', '.join(TRACK_NAMES)} (or a .json file)")
 
 
@@ -193,10 +197,11 @@ def check_track_spec(spec: str | os.PathLike) -> str | Path:
     raise ValueError(f"unknown track {spec!r}; valid tracks: {', '.join(TRACK_NAMES)}, or a path to a .json file")
 
 
-def resolve_track(spec: str | os.PathLike, seed: int = 0, family: FamilyConfig | None = None) -> Track:
-    """The track a user means by `spec`: a built-in name (`make_track(spec, seed, family)`) or the path of
-    a .json track file (`load_track_json`). A bad name is a `ValueError`, a bad file a `TrackError`."""
+def resolve_track(spec: str | os.PathLike, seed: int = 0, family: FamilyConfig | None = None,
+                  cue: CueDelayConfig | None = None) -> Track:
+    """The track a user means by `spec`: a built-in name (`make_track(spec, seed, family, cue)`) or the path
+    of a .json track file (`load_track_json`). A bad name is a `ValueError`, a bad file a `TrackError`."""
     spec = check_track_spec(spec)
     if isinstance(spec, Path):
         return load_track_json(spec)
-    return make_track(spec, seed, family)
+    return make_track(spec, seed, family, cue)

@@ -58,3 +58,32 @@ def test_the_command_prints_a_bad_family_value_as_one_line():
     assert done.returncode == 2
     lines = [ln for ln in done.stderr.splitlines() if not ln.startswith("pybullet build time")]
     assert len(lines) == 1 and lines[0].startswith("linetracer-track: error: FamilyConfig.forks must be"), done.stderr
+
+
+def test_cue_delay_preview_shows_the_marks_and_check_checks_their_layout(tmp_path, capsys):
+    out = tmp_path / "cue.png"
+    # The track may come first, unflagged.
+    assert main(["cue_delay", "--seed", "2", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    track = make_track("cue_delay", 2)
+    assert text.count("  mark ") == len(track.marks) and "probe of pair 0" in text
+    data = out.read_bytes()
+    width, height = struct.unpack(">II", data[16:24])
+    x0, y0, x1, y1 = track.bounds_m()
+    assert abs(width - (x1 - x0) / 0.005) <= 1 and abs(height - (y1 - y0) / 0.005) <= 1  # 5 mm a pixel
+    assert main(["cue_delay", "--seed", "2", "--check"]) == 0
+    assert capsys.readouterr().out == ""
+    # Marks within the line sensors' reach fail the check: one line, exit status 2.
+    assert main(["cue_delay", "--seed", "2", "--check", "--cue.mark-inner-m", "0.025"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("linetracer-track: error: track 'cue_delay': 16 layout problems: marks[0]") and err.count("\n") == 1
+    assert "line sensors' reach" in err
+
+
+def test_cue_delay_preview_paints_marks_in_their_roles_colours(tmp_path):
+    from robot.preview import MARK_RGB, picture
+
+    track = make_track("cue_delay", 2)
+    rgb = picture(track)
+    for role, color in MARK_RGB.items():
+        assert (rgb == color).all(axis=2).sum() > 50 * sum(m.role == role for m in track.marks), role
