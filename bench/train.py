@@ -28,6 +28,7 @@ from train.evaluate import run as evaluate
 from train.threads import resolve_threads
 from train.trainer import run as train
 from bench.args import ArgumentParser
+from bench.roofline import ROOFLINE_MODELS, main_roofline
 
 _SPIN = "while True: pass"
 
@@ -99,7 +100,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--log-every", type=int, default=500, help="as linetracer-train --log-every")
     parser.add_argument("--threads", type=int, default=0, help="torch threads (0: automatic)")
     parser.add_argument("--busy", action="store_true", help="measure training beside one busy process instead")
+    parser.add_argument("--roofline", action="store_true",
+                        help="instead: per model, FLOPs per frame, training frames/s and the fraction of a dense "
+                             "convolution's FLOP/s on the same core (bench/roofline.py)")
+    parser.add_argument("--models", nargs="+", default=list(ROOFLINE_MODELS), choices=ROOFLINE_MODELS,
+                        help="with --roofline: the models")
+    parser.add_argument("--batch", type=int, default=None, help="with --roofline: batch (default: the trainer's)")
+    parser.add_argument("--window", type=int, default=None, help="with --roofline: chunk frames (default: the trainer's)")
+    parser.add_argument("--blocks", type=int, default=5, help="with --roofline: timed blocks per model (best kept)")
+    parser.add_argument("--seconds", type=float, default=2.0, help="with --roofline: seconds per timed block")
     args = parser.parse_args(argv)
+    if args.roofline:
+        if args.blocks < 1 or args.seconds <= 0 or (args.batch is not None and args.batch < 1) or (
+                args.window is not None and args.window < 2):
+            parser.error("--blocks and --batch must be >= 1, --window >= 2, --seconds > 0")
+        return main_roofline(args.models, args.batch, args.window, args.blocks, args.seconds)
     if args.busy:
         with tempfile.TemporaryDirectory(prefix="linetracer-bench-train-") as tmp:
             tmp = Path(tmp)

@@ -95,8 +95,9 @@ class UnrolledConv:
     def _matrix(self, weight: torch.Tensor) -> torch.Tensor:
         rows = self.in_shape[0] * self.in_shape[1] * self.in_channels
         cols = self.outputs * self.out_channels
-        matrix = weight.new_zeros(rows * cols)
-        matrix[self.entries] = weight.reshape(-1)[self.sources]
+        # Out of place and without index lists, so that torch.jit.freeze folds a traced step's matrix into a
+        # constant.
+        matrix = weight.new_zeros(rows * cols).scatter(0, self.entries, torch.take(weight, self.sources))
         return matrix.view(rows, cols)
 
     def buffer(self, steps: int, batch: int, like: torch.Tensor, output: bool = False) -> torch.Tensor:

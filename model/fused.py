@@ -84,9 +84,9 @@ class State(NamedTuple):
 
 def _candidate_scale(channels: int, like: torch.Tensor) -> torch.Tensor:
     """(4 N C,) 1 for the i, f, o blocks of the gates, 2 for the candidate block g."""
-    scale = like.new_ones(channels)
-    scale[3 * channels // 4:] = 2
-    return scale
+    kept = 3 * channels // 4
+    return torch.cat([like.new_ones(kept), like.new_full((channels - kept,), 2.0)])  # out of place: a traced
+    # step folds it into a constant
 
 
 def _tanh(x: torch.Tensor) -> torch.Tensor:
@@ -114,7 +114,7 @@ def _rows(buffer: torch.Tensor, t: int, batch: int) -> torch.Tensor:
     return buffer[t * batch:(t + 1) * batch]
 
 
-class _Convs:
+class Convs:
     """A pass's convolutions (model/convs.py) per layer. The gates' forward weights have the candidate block
     doubled: one sigmoid over all four blocks then gives tanh(g) as 2 sigmoid(2 g) - 1 (torch's tanh costs
     several sigmoids on a CPU core)."""
@@ -135,19 +135,106 @@ class _Convs:
                        for l in range(L - 1)]
 
 
+class _Layers(NamedTuple):
+    """What one step's bottom-up pass computed, per layer (index 0 = the frame's layer)."""
+
+    errors: list  # E_l(t) (B, 2 A_l, h, w)
+    targets: list  # X_l(t), None at l = 0
+    upper_predictions: list  # X^_l(t), None at l = 0
+    pooled_from: list  # the target convolution's output before the pooling, None at l = 0
+    pool_indices: list
+
+
+def _bottom_up(g: Geometry, convs: Convs, frame: torch.Tensor, prediction: torch.Tensor, mixed: list,
+               error_slots: list | None = None) -> _Layers:
+    """Eq 6-8 at step t: S_t's predictions scored on frame t; E_l written into `error_slots` where given."""
+    L, pool = g.num_layers, g.pool
+    out = _Layers([None] * L, [None] * L, [None] * L, [None] * L, [None] * L)
+
+    def slot(l, like, channels):
+        return error_slots[l] if error_slots is not None else like.new_empty(like.shape[0], channels, *like.shape[2:])
+
+    out.errors[0] = below = _error_units_into(frame, prediction, slot(0, frame, 2 * frame.shape[1]))
+    for l in range(1, L):
+        pre = convs.target[l - 1](below)  # (B, A_l, 2h, 2w)
+        pooled, indices = _aten.max_pool2d_with_indices(pre, [pool, pool], [pool, pool])
+        target = pooled.clamp_min_(0)  # (B, A_l, h, w), Eq 6 (the ReLU after the pooling: the same maximum)
+        upper = convs.prediction[l](mixed[l]).clamp_min_(0)  # Eq 7
+        out.errors[l] = below = _error_units_into(target, upper, slot(l, target, 2 * target.shape[1]))
+        out.targets[l], out.upper_predictions[l], out.pooled_from[l], out.pool_indices[l] = target, upper, pre, indices
+    return out
+
+
+class _Update(NamedTuple):
+    """What one step's top-down pass computed, per layer, and the new state's units, cells and mixed."""
+
+    units: list
+    cells: list
+    mixed: list
+    gate_inputs: list  # [E_l, R_l(t), DeConv(R_{l+1}(t+1))] (B, Cin, h, w)
+    sigmoids: list  # sigmoid of the gates (i, f, o) and of 2 g, (B, 4 N C, h, w)
+    candidates: list  # tanh(g) (B, N C, h, w)
+    cell_tanh: list
+    outputs: list  # the ConvLSTM outputs, before Eq 9's leak
+
+
+def _top_down(g: Geometry, convs: Convs, errors: list, state_units: list, state_cells: list, state_mixed: list,
+              attention: torch.Tensor, inv_tau: list[float], gate_slots: list | None = None) -> _Update:
+    """Eq 9, 10, 5 from S_t to S_{t+1}, the top layer first; attention (B, L, N) of a_t. The gate inputs are
+    written into `gate_slots` where given."""
+    L, N = g.num_layers, g.num_units
+    batch = errors[0].shape[0]
+    out = _Update([None] * L, [None] * L, [None] * L, [None] * L, [None] * L, [None] * L, [None] * L, [None] * L)
+    for l in reversed(range(L)):
+        parts = [errors[l], state_mixed[l]]
+        if l + 1 < L:
+            parts.append(convs.deconv[l](out.mixed[l + 1]))
+        gate = convs.gate[l]
+        if gate_slots is None:
+            gate_input = torch.cat(parts, 1)
+        elif gate_slots[l].is_contiguous():
+            gate_input = torch.cat(parts, 1, out=gate_slots[l])
+        else:  # a channels-last slot: each part written into its channels
+            gate_input, at = gate_slots[l], 0
+            for part in parts:
+                gate_input[:, at:at + part.shape[1]].copy_(part)
+                at += part.shape[1]
+        # (B, 4 N C, h, w): sigmoid(i, f, o) and sigmoid(2 g), the candidate block's weights doubled
+        if isinstance(gate, KernelConv):
+            sigmoid = gate.raw(gate_input).sigmoid_().contiguous()
+        else:
+            sigmoid = gate(gate_input).sigmoid_()
+        in_gate, forget_gate, out_gate, doubled = sigmoid.chunk(4, 1)
+        candidate = torch.mul(doubled, 2).sub_(1)  # tanh(g)
+        cell = torch.addcmul(forget_gate * state_cells[l], in_gate, candidate)
+        cell_tanh = _tanh(cell)
+        output = out_gate * cell_tanh  # (B, N C, h, w), the ConvLSTM outputs
+        unit = output if g.exact_layers[l] else torch.lerp(state_units[l], output, inv_tau[l])  # Eq 9
+        # Eq 10: (B, 1, N) x (B, N, C h w) -> (B, C, h, w)
+        out.mixed[l] = torch.bmm(attention[:, l:l + 1], unit.view(batch, N, -1)).view(batch, -1, *unit.shape[2:])
+        out.units[l], out.cells[l], out.gate_inputs[l], out.sigmoids[l] = unit, cell, gate_input, sigmoid
+        out.candidates[l], out.cell_tanh[l], out.outputs[l] = candidate, cell_tanh, output
+    return out
+
+
+def _layer_shapes(g: Geometry, image_shape) -> list[tuple[int, int]]:
+    shapes = [tuple(image_shape)]
+    for _ in range(1, g.num_layers):
+        shapes.append((shapes[-1][0] // g.pool, shapes[-1][1] // g.pool))
+    return shapes
+
+
 class _Forward:
     """One pass over a sequence without a graph; with `keep`, everything the backward reads (the gate inputs
     in a time buffer, which the weight gradient reads whole as one batch of T B)."""
 
     def __init__(self, g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: list[float],
                  p: Parameters, state: State, keep: bool, record: bool = False) -> None:
-        L, N, pool = g.num_layers, g.num_units, g.pool
+        L = g.num_layers
         batch, steps = frames.shape[:2]
-        shapes = [tuple(frames.shape[-2:])]
-        for _ in range(1, L):
-            shapes.append((shapes[-1][0] // pool, shapes[-1][1] // pool))
-        self.steps, self.batch, self.shapes = steps, batch, shapes
-        self.convs = convs = _Convs(g, p, shapes, backward=keep)
+        self.steps, self.batch = steps, batch
+        self.shapes = shapes = _layer_shapes(g, frames.shape[-2:])
+        self.convs = convs = Convs(g, p, shapes, backward=keep)
         units, cells, mixed, prediction = list(state.units), list(state.cells), list(state.mixed), state.prediction
         # E_l(t) of every step, (T B, 2 A_l, h, w).
         self.errors = [frames.new_empty(steps * batch, 2 * g.target_channels[l], *shapes[l]) for l in range(L)]
@@ -170,68 +257,30 @@ class _Forward:
         for t in range(steps):
             frame = frames[:, t]  # (B, C, H, W)
             predictions[:, t] = prediction
-            # Eq 6-8, bottom-up.
-            below = _error_units_into(frame, prediction, _rows(self.errors[0], t, batch))
-            for l in range(1, L):
-                pre = convs.target[l - 1](below)  # (B, A_l, 2h, 2w)
-                pooled, indices = _aten.max_pool2d_with_indices(pre, [pool, pool], [pool, pool])
-                target = pooled.clamp_min_(0)  # (B, A_l, h, w), Eq 6 (the ReLU after the pooling: the same maximum)
-                upper = convs.prediction[l](mixed[l]).clamp_min_(0)  # Eq 7
-                below = _error_units_into(target, upper, _rows(self.errors[l], t, batch))
-                if keep:
-                    self.targets[l][t], self.upper_predictions[l][t] = target, upper
-                    self.pooled_from[l][t], self.pool_indices[l][t] = pre, indices
-                if record:
-                    self.recorded_targets[l].append(target)
+            scored = _bottom_up(g, convs, frame, prediction, mixed, [_rows(e, t, batch) for e in self.errors])
+            if keep:
+                for name in ("targets", "upper_predictions", "pooled_from", "pool_indices"):
+                    for l, value in enumerate(getattr(scored, name)):
+                        getattr(self, name)[l][t] = value
             if record:
-                self.recorded_targets[0].append(frame)
+                for l in range(L):
+                    self.recorded_targets[l].append(frame if l == 0 else scored.targets[l])
             if t + 1 == steps and not record:
                 break
-            # Eq 9, 10, 5 top-down to S_{t+1}, then Eq 7's pixel head.
-            new_mixed = [None] * L
-            for l in reversed(range(L)):
-                parts = [_rows(self.errors[l], t, batch), mixed[l]]
-                if l + 1 < L:
-                    parts.append(convs.deconv[l](new_mixed[l + 1]))
-                gate = convs.gate[l]
-                if keep:
-                    gate_input = _rows(self.gate_inputs[l], t, batch)
-                    if gate_input.is_contiguous():
-                        torch.cat(parts, 1, out=gate_input)
-                    else:  # a channels-last slot: each part written into its channels
-                        at = 0
-                        for part in parts:
-                            gate_input[:, at:at + part.shape[1]].copy_(part)
-                            at += part.shape[1]
-                else:
-                    gate_input = torch.cat(parts, 1)
-                # (B, 4 N C, h, w): sigmoid(i, f, o) and sigmoid(2 g), the candidate block's weights doubled
-                if isinstance(gate, KernelConv):
-                    sigmoid = gate.raw(gate_input).sigmoid_().contiguous()
-                else:
-                    sigmoid = gate(gate_input).sigmoid_()
-                in_gate, forget_gate, out_gate, doubled = sigmoid.chunk(4, 1)
-                candidate = torch.mul(doubled, 2).sub_(1)  # tanh(g)
-                cell = torch.addcmul(forget_gate * cells[l], in_gate, candidate)
-                cell_tanh = _tanh(cell)
-                output = out_gate * cell_tanh  # (B, N C, h, w), the ConvLSTM outputs
-                unit = output if g.exact_layers[l] else torch.lerp(units[l], output, inv_tau[l])  # Eq 9
-                # Eq 10: (B, 1, N) x (B, N, C h w) -> (B, C, h, w)
-                new_mixed[l] = torch.bmm(attention[:, t, l:l + 1], unit.view(batch, N, -1)).view(
-                    batch, -1, *shapes[l])
-                units[l], cells[l] = unit, cell
-                if keep:
-                    self.sigmoids[l][t], self.candidates[l][t] = sigmoid, candidate
-                    self.cell_tanh[l][t], self.outputs[l][t] = cell_tanh, output
-            mixed = new_mixed
+            slots = [_rows(buffer, t, batch) for buffer in self.gate_inputs] if keep else None
+            update = _top_down(g, convs, scored.errors, units, cells, mixed, attention[:, t], inv_tau, slots)
+            units, cells, mixed = update.units, update.cells, update.mixed
             if record:
                 for l in range(L):
                     self.recorded_mixed[l].append(mixed[l])
                 if t + 1 == steps:
                     break
             logits = convs.prediction[0](mixed[0])
-            prediction = _pixel_head(g.head, logits, frame)
+            prediction = _pixel_head(g.head, logits, frame)  # Eq 7
             if keep:
+                for name in ("sigmoids", "candidates", "cell_tanh", "outputs"):
+                    for l, value in enumerate(getattr(update, name)):
+                        getattr(self, name)[l][t] = value
                 self.pixel_logits[t], self.next_predictions[t] = logits, prediction
                 for l in range(L):
                     self.units[l].append(units[l])
@@ -244,6 +293,16 @@ class _Forward:
         self.layer_errors = torch.stack(means, -1).transpose(0, 1)
         self.squared = self.errors[0].view(steps, batch, -1).square().mean(-1).t() * 2
         self.final = State(units, cells, mixed, prediction)
+
+
+def step_once(g: Geometry, convs: Convs, frame: torch.Tensor, attention: torch.Tensor, inv_tau: list[float],
+              state: State) -> tuple[torch.Tensor, State]:
+    """One `MTAFAPredNet.step` without a graph: score S_t on frame t (B, C, H, W), update with attention (B, L, N)
+    of a_t, and return the prediction of frame t + 1 and S_{t+1}."""
+    scored = _bottom_up(g, convs, frame, state.prediction, state.mixed)
+    update = _top_down(g, convs, scored.errors, state.units, state.cells, state.mixed, attention, inv_tau)
+    prediction = _pixel_head(g.head, convs.prediction[0](update.mixed[0]), frame)  # Eq 7
+    return prediction, State(update.units, update.cells, update.mixed, prediction)
 
 
 def trace_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,

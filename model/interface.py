@@ -111,6 +111,14 @@ def carry_state(state: Any, fresh: Any, restart: torch.Tensor) -> Any:
     return type(state)(*carried) if hasattr(state, "_fields") else type(state)(carried)  # NamedTuple or tuple
 
 
+def detached(state: Any) -> Any:
+    """The state with every tensor detached from the graph that made it (NamedTuples, tuples, lists)."""
+    if isinstance(state, torch.Tensor):
+        return state.detach()
+    entries = [detached(s) for s in state]
+    return type(state)(*entries) if hasattr(state, "_fields") else type(state)(entries)
+
+
 @dataclass(frozen=True)
 class StateSpec:
     """The structure of a model's recurrent state, so the state can travel as a flat list of tensors

@@ -47,7 +47,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.config import ModelConfig
-from model.fused import Geometry, Parameters, SequenceFunction, State, run_sequence, trace_sequence
+from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
                              sequence_loss, squared_pixel_error)
 
@@ -93,6 +93,7 @@ class MTAFAPredNet(nn.Module):
         # Eq 5: one linear score per layer and unit; the bias lets a stopped robot (a = 0) prefer a unit.
         self.attention = nn.Linear(config.action_dim, num_layers * num_units) if config.use_action else None
         self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights), persistent=False)
+        self._step_cache: tuple | None = None  # (parameter versions, the convolutions `step` runs)
         if config.head == "residual":
             # The change starts at zero, so the untrained model is copy-last-frame, the bar to clear.
             nn.init.zeros_(self.prediction_convs[0].weight)
@@ -197,6 +198,22 @@ class MTAFAPredNet(nn.Module):
             [1.0 / tau for tau in cfg.taus]), self._fused_parameters(),
             State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
 
+    def _step_convs(self) -> Convs:
+        """The convolutions for `step_once`, rebuilt when a parameter changed (an optimiser step, a load): the
+        unrolled matrices cost more than a step. Under torch.jit.trace they are built inside the trace, which
+        torch.jit.freeze then folds into constants."""
+        if torch.jit.is_tracing():
+            return Convs(self._geometry, self._fused_parameters(), self._layer_shapes, backward=False)
+        versions = tuple((id(p), p._version) for p in self.parameters())
+        if self._step_cache is None or self._step_cache[0] != versions:
+            self._step_cache = (versions, Convs(self._geometry, self._fused_parameters(), self._layer_shapes,
+                                                 backward=False))
+        return self._step_cache[1]
+
+    @property
+    def _layer_shapes(self) -> list[tuple[int, int]]:
+        return [self.config.layer_shape(l) for l in range(self.config.num_layers)]
+
     @property
     def _geometry(self) -> Geometry:
         cfg = self.config
@@ -218,7 +235,16 @@ class MTAFAPredNet(nn.Module):
     def step(self, frame: torch.Tensor, action: torch.Tensor, state: PredNetState,
              return_internals: bool = False) -> tuple[torch.Tensor, PredNetState, StepInternals | None]:
         """Score `state.prediction` against `frame` (i_k), update with `action` (a_k) and return the
-        prediction of frame k + 1 (B, C, H, W), the new state, and the internals if asked for."""
+        prediction of frame k + 1 (B, C, H, W), the new state, and the internals if asked for.
+
+        Without a graph and without internals (the online loop) the step runs model/fused.py's convolutions
+        (`step_once`), the same arithmetic to float rounding; otherwise the equations below, for autograd."""
+        if not return_internals and not torch.is_grad_enabled():
+            prediction, new = step_once(self._geometry, self._step_convs(), frame, self._attention(action),
+                                        [1.0 / tau for tau in self.config.taus],
+                                        State(list(state.unit_outputs), list(state.cells), list(state.mixed),
+                                              state.prediction))
+            return prediction, PredNetState(tuple(new.units), tuple(new.cells), tuple(new.mixed), prediction), None
         errors, targets, _ = self._bottom_up(frame, state, self._target_weights())
         attention = self._attention(action)  # (B, L, N)
         state = self._top_down(frame, errors, attention, state)

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from collect import keys, open_dataset
 from collect.dataset import Dataset
 from model import PRESETS, ModelConfig, build_model, carry_state
-from model.interface import flatten_state, unflatten_state
+from model.interface import detached, flatten_state, unflatten_state
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
 from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap
@@ -240,7 +240,8 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
     tf_frames, tf_actions = frames[:, :forced], actions[:, :forced]
     out = trained(tf_frames, tf_actions) if state is None else trained(tf_frames, tf_actions, state)
     if state is not None:
-        batches.carried = out.state  # detached by carry_state before the next chunk
+        # Detached now: the state must not hold this step's graph (and its buffers) through the next forward.
+        batches.carried = detached(out.state)
     loss = out.loss
     if cfg.open_loop:
         loss = _with_open_loop(batches.model, out, frames, actions, forced)
@@ -269,6 +270,15 @@ def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: 
         squared.append(((fed - frames[:, t + 1]) ** 2).mean())
     scored = forced - 1
     return (out.loss * scored + torch.stack(squared).sum()) / (scored + len(squared))
+
+
+def adam(params: list, lr: float) -> torch.optim.Adam:
+    """Adam, fused into one kernel per step where torch has it for the device (CPU since torch 2.4): the
+    per-parameter loop costs about 1 ms per step on a CPU core. The same update to float rounding."""
+    try:
+        return torch.optim.Adam(params, lr=lr, fused=True)
+    except (RuntimeError, ValueError):  # torch without a fused Adam for this device
+        return torch.optim.Adam(params, lr=lr)
 
 
 def run(cfg: TrainConfig) -> TrainResult:
@@ -324,7 +334,7 @@ def _start(cfg: TrainConfig, world: World, device: torch.device) -> _Run:
     model = build_model(cfg.model, model_config_for(cfg, image_shape)).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     run = _Run(cfg=cfg, world=world, dataset=dataset, ckpt_path=ckpt_path, ckpt=ckpt, model=model, params=params,
-               optimizer=torch.optim.Adam(params, lr=cfg.lr) if params else None,
+               optimizer=adam(params, cfg.lr) if params else None,
                rng=np.random.default_rng(cfg.seed), history=[], step=0,
                split=dataset.split(cfg.val_fraction, cfg.seed, by=cfg.split,
                                    val_variants=list(cfg.val_variants) if cfg.split == "variant" and cfg.val_variants
@@ -373,6 +383,7 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     if run.ckpt is None:
         run.save(batches)
     t_start, cpu_start = time.perf_counter(), time.process_time()
+    cpu_before = next((e["cpu_seconds"] for e in reversed(run.history) if "cpu_seconds" in e), 0.0)
     start_step = run.step
     loss_value = math.nan
     bar = tqdm(total=cfg.steps, initial=run.step, disable=not cfg.progress or not world.is_main,
@@ -390,6 +401,9 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
             logger.log_train(run.step, loss_value, layer_errors)
             if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
                 run.history.append(_validation_entry(run, loss_value, val_set, logger))
+                # This process's CPU time so far, added to the run's before a resume: the time to a validation
+                # error, whatever else shared the machine (validations included).
+                run.history[-1]["cpu_seconds"] = round(cpu_before + time.process_time() - cpu_start, 2)
                 bar.set_postfix(train=f"{loss_value:.4f}", val=f"{run.history[-1]['val_loss']:.4f}")
                 run.save(batches)
             if val_sample is not None and cfg.log_every and (run.step % cfg.log_every == 0 or run.step == cfg.steps):
