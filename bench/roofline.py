@@ -26,6 +26,7 @@ from bench.model import synthetic_sequences
 from model import PRESETS, build_model, carry_state
 from model.interface import detached
 from train.config import TrainConfig
+from train.allocator import keep_freed_memory
 from train.threads import resolve_threads
 from train.trainer import adam
 
@@ -104,6 +105,7 @@ class _Trainee:
 
 def roofline(models: list[str], batch: int, window: int, blocks: int, seconds: float) -> list[dict]:
     """One row per model and thread count: FLOPs per frame, frames/s, GFLOP/s, reference GFLOP/s, fraction."""
+    keep_freed_memory()  # as the trainer does
     rows = []
     thread_counts = sorted({1, resolve_threads(0)})
     for name in models:

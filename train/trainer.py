@@ -35,6 +35,7 @@ from train.distributed import World, barrier, close_world, device_for, init_worl
 from train.activity import has_layers, layer_activity
 from train.rerun_log import TrainingLogger
 from train.streams import EpisodeStreams, StreamState
+from train.allocator import keep_freed_memory
 from train.threads import resolve_threads
 
 log = logging.getLogger(__name__)
@@ -286,6 +287,7 @@ def run(cfg: TrainConfig) -> TrainResult:
     rank calls this (train/distributed.py)."""
     cfg.validate()
     torch.set_num_threads(resolve_threads(cfg.threads))
+    keep_freed_memory()
     world = init_world(cfg.device)
     try:
         return _run(cfg, world, device_for(cfg.device, world))
