@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 HEADS = ("residual", "direct")
+LEAKS = ("output", "cell")
 PIXEL_LOSSES = ("squared", "absolute")
 
 
@@ -27,6 +28,14 @@ class ModelConfig:
     """N, generative units per layer, mixed by the action attention (Eq 5, 10)."""
     taus: tuple[float, ...] = (1.0, 1.1, 1.3)
     """Time constant tau_l per layer (Eq 9, Table 1); tau = 1 is a plain ConvLSTM update."""
+    learn_taus: bool = False
+    """Whether the time constants are trained: tau_l = 1 + softplus(theta_l), theta_l a parameter that starts
+    at `taus` (so tau_l >= 1 throughout, Eq 9 never extrapolates). Off: the paper's fixed tau_l."""
+    leak: str = "output"
+    """What Eq 9 leaks: "output", the paper's R^d(t) = (1 - 1/tau) R^d(t-1) + (1/tau) ConvLSTM_d(...), whose
+    memory sits in the ConvLSTM cell alike in every layer; or "cell", the multiple-timescale RNN's form
+    (Yamashita & Tani 2008), a departure from the paper: the cell leaks too, c(t) = (1 - 1/tau) c(t-1) +
+    (1/tau) (f c(t-1) + i g), so that a slow layer's cell changes slowly whatever its gates do."""
     kernel_size: int = 3
     """All convolutions (Table 1)."""
     padding: int = 1
@@ -98,6 +107,8 @@ class ModelConfig:
         for layer, tau in enumerate(self.taus):
             _require(math.isfinite(tau) and tau >= 1.0, f"taus[{layer}]", tau,
                      "must be >= 1 (Eq 9 mixes 1 - 1/tau of the old state; tau < 1 would extrapolate)")
+        _require(isinstance(self.learn_taus, bool), "learn_taus", self.learn_taus, "must be a bool")
+        _require(self.leak in LEAKS, "leak", self.leak, f"must be one of {LEAKS}")
         _require(all(math.isfinite(w) and w >= 0 for w in self.layer_loss_weights), "layer_loss_weights",
                  self.layer_loss_weights, "must be finite and >= 0")
         _require(_is_int(self.num_units) and self.num_units >= 1, "num_units", self.num_units, "must be >= 1")
@@ -168,6 +179,14 @@ PRESETS: dict[str, ModelConfig] = {
     "tau1": ModelConfig(taus=(1.0, 1.0, 1.0)),
     # Table 1 with twice the channels in every layer (about 4x the parameters): the capacity lever.
     "wide": ModelConfig(target_channels=(1, 8, 16), unit_channels=(8, 16, 16)),
+    # Slow upper layers that can remember: half-lives of 0, 2.4 and 11 steps (0.02 s each) for Eq 9's leak,
+    # against under one step for Table 1's (issue 19; the multiple-timescale RNN the paper cites used 5 and 70).
+    "slow": ModelConfig(taus=(1.0, 4.0, 16.0)),
+    # Time constants trained (learn_taus), every layer starting at tau = 2: which layers slow down is the
+    # data's choice.
+    "learned": ModelConfig(taus=(2.0, 2.0, 2.0), learn_taus=True),
+    # The multiple-timescale RNN's form with slow upper layers: the cell leaks too (a departure from Eq 9).
+    "slow_cell": ModelConfig(taus=(1.0, 4.0, 16.0), leak="cell"),
     # Section 4.2 (the line variants): "2-layer network with 3 GU units on each layer". The paper gives no
     # taus for it; these are Table 1's bottom and top layers (1.0 and 1.3), with Table 1's channels.
     "two_layer": ModelConfig(target_channels=(1, 4), unit_channels=(4, 8), taus=(1.0, 1.3),

@@ -40,6 +40,8 @@ class Geometry:
     pool: int
     head: str
     detach_targets: bool
+    leak_cell: bool
+    """The multiple-timescale RNN's form (ModelConfig.leak = "cell"): the cell leaks too."""
     exact_layers: tuple[bool, ...]
     """Layers whose tau is exactly 1 and not learned: R^d = the ConvLSTM output (no lerp, as `step`)."""
 
@@ -207,6 +209,8 @@ def _top_down(g: Geometry, convs: Convs, errors: list, state_units: list, state_
         in_gate, forget_gate, out_gate, doubled = sigmoid.chunk(4, 1)
         candidate = torch.mul(doubled, 2).sub_(1)  # tanh(g)
         cell = torch.addcmul(forget_gate * state_cells[l], in_gate, candidate)
+        if g.leak_cell and not g.exact_layers[l]:
+            cell = torch.lerp(state_cells[l], cell, inv_tau[l])
         cell_tanh = _tanh(cell)
         output = out_gate * cell_tanh  # (B, N C, h, w), the ConvLSTM outputs
         unit = output if g.exact_layers[l] else torch.lerp(state_units[l], output, inv_tau[l])  # Eq 9
@@ -461,10 +465,20 @@ class _Backward:
                         grad_cell = through if grad_cell is None else grad_cell.add_(through)
                     else:
                         go.zero_()
-                    torch.mul(grad_cell, run.cells[l][t], out=gf)
+                    cell_prev = run.cells[l][t]
+                    if g.leak_cell and not g.exact_layers[l]:
+                        # c' = (1 - a) c + a (f c + i g): the gates see a of the gradient, c also 1 - a of it.
+                        if want_inv_tau:
+                            updated = torch.addcmul(forget_gate * cell_prev, in_gate, candidate)  # f c + i g
+                            grad_inv_tau[l] += float((grad_cell * (updated - cell_prev)).sum())
+                        leaked = grad_cell * (1 - inv[l])
+                        grad_cell = grad_cell.mul_(inv[l])
+                    else:
+                        leaked = None
+                    torch.mul(grad_cell, cell_prev, out=gf)
                     torch.mul(grad_cell, candidate, out=gi)
                     torch.mul(grad_cell, in_gate, out=gg)
-                    prev_cells[l] = grad_cell.mul_(forget_gate)
+                    prev_cells[l] = grad_cell.mul_(forget_gate) if leaked is None else leaked.addcmul_(grad_cell, forget_gate)
                     sigmoid_part = gates_grad[:, :3 * candidate.shape[1]]
                     _aten.sigmoid_backward.grad_input(sigmoid_part, sigmoid[:, :sigmoid_part.shape[1]],
                                                       grad_input=sigmoid_part)

@@ -93,6 +93,10 @@ class MTAFAPredNet(nn.Module):
         # Eq 5: one linear score per layer and unit; the bias lets a stopped robot (a = 0) prefer a unit.
         self.attention = nn.Linear(config.action_dim, num_layers * num_units) if config.use_action else None
         self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights), persistent=False)
+        if config.learn_taus:
+            # tau_l = 1 + softplus(theta_l), theta_l starting where tau_l = config.taus[l].
+            start = torch.tensor([max(tau - 1.0, 1e-3) for tau in config.taus])
+            self.tau_logits = nn.Parameter(torch.log(torch.expm1(start)))
         self._step_cache: tuple | None = None  # (parameter versions, the convolutions `step` runs)
         if config.head == "residual":
             # The change starts at zero, so the untrained model is copy-last-frame, the bar to clear.
@@ -137,7 +141,7 @@ class MTAFAPredNet(nn.Module):
             state = self.init_state(frames.shape[0], frames.device, frames.dtype)
         attention = self._attention(actions)  # (B, T, L, N)
         params = self._fused_parameters()
-        inv_tau = frames.new_tensor([1.0 / tau for tau in cfg.taus])  # (L,)
+        inv_tau = self.inverse_taus().to(frames.dtype)  # (L,)
         flat_state = [*state.unit_outputs, *state.cells, *state.mixed, state.prediction]
         L = cfg.num_layers
         if torch.is_grad_enabled():
@@ -194,9 +198,20 @@ class MTAFAPredNet(nn.Module):
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         state = self.init_state(frames.shape[0], frames.device, frames.dtype)
-        return trace_sequence(self._geometry, frames, self._attention(actions), frames.new_tensor(
-            [1.0 / tau for tau in cfg.taus]), self._fused_parameters(),
+        return trace_sequence(self._geometry, frames, self._attention(actions), self.inverse_taus(),
+            self._fused_parameters(),
             State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+
+    def inverse_taus(self) -> torch.Tensor:
+        """(L,) 1 / tau_l, the share of the new ConvLSTM output Eq 9 takes each step (trained with learn_taus)."""
+        if self.config.learn_taus:
+            return 1.0 / (1.0 + F.softplus(self.tau_logits))
+        return self.gate_convs[0].weight.new_tensor([1.0 / tau for tau in self.config.taus])
+
+    @property
+    def taus(self) -> list[float]:
+        """The time constants in use (learned ones as they stand)."""
+        return [1.0 / float(v) for v in self.inverse_taus().detach()]
 
     def _step_convs(self) -> Convs:
         """The convolutions for `step_once`, rebuilt when a parameter changed (an optimiser step, a load): the
@@ -219,7 +234,8 @@ class MTAFAPredNet(nn.Module):
         cfg = self.config
         return Geometry(num_layers=cfg.num_layers, num_units=cfg.num_units, unit_channels=cfg.unit_channels,
                         target_channels=cfg.target_channels, padding=cfg.padding, pool=cfg.pool_size, head=cfg.head,
-                        detach_targets=cfg.detach_targets, exact_layers=tuple(tau == 1.0 for tau in cfg.taus))
+                        detach_targets=cfg.detach_targets, leak_cell=cfg.leak == "cell",
+                        exact_layers=tuple(tau == 1.0 and not cfg.learn_taus for tau in cfg.taus))
 
     def _fused_parameters(self) -> Parameters:
         return Parameters(
@@ -241,7 +257,7 @@ class MTAFAPredNet(nn.Module):
         (`step_once`), the same arithmetic to float rounding; otherwise the equations below, for autograd."""
         if not return_internals and not torch.is_grad_enabled():
             prediction, new = step_once(self._geometry, self._step_convs(), frame, self._attention(action),
-                                        [1.0 / tau for tau in self.config.taus],
+                                        [float(v) for v in self.inverse_taus()],
                                         State(list(state.unit_outputs), list(state.cells), list(state.mixed),
                                               state.prediction))
             return prediction, PredNetState(tuple(new.units), tuple(new.cells), tuple(new.mixed), prediction), None
@@ -293,6 +309,7 @@ class MTAFAPredNet(nn.Module):
         """Eq 9, 10 from time k to k + 1, top layer first; attention (B, L, N) is of a_k."""
         cfg = self.config
         pad, pool, num_units = cfg.padding, cfg.pool_size, cfg.num_units
+        inv_tau = self.inverse_taus()  # (L,)
         units, cells, mixed = [None] * cfg.num_layers, [None] * cfg.num_layers, [None] * cfg.num_layers
         for l in reversed(range(cfg.num_layers)):
             inputs = [errors[l], state.mixed[l]]
@@ -306,10 +323,12 @@ class MTAFAPredNet(nn.Module):
             sigmoid_part, candidate = gates.split([3 * gates.shape[1] // 4, gates.shape[1] // 4], 1)
             in_gate, forget_gate, out_gate = torch.sigmoid(sigmoid_part).chunk(3, 1)  # (B, N C, h, w) each
             cells[l] = torch.addcmul(forget_gate * state.cells[l], in_gate, torch.tanh(candidate))
+            exact = cfg.taus[l] == 1.0 and not cfg.learn_taus  # tau = 1 is skipped to stay exact
+            if cfg.leak == "cell" and not exact:  # the multiple-timescale RNN's form: the cell leaks too
+                cells[l] = torch.lerp(state.cells[l], cells[l], inv_tau[l])
             output = out_gate * torch.tanh(cells[l])  # (B, N C, h, w), the ConvLSTM outputs
-            tau = cfg.taus[l]
-            # Eq 9: lerp(old, new, 1/tau) = (1 - 1/tau) old + (1/tau) new; tau = 1 is skipped to stay exact.
-            units[l] = output if tau == 1.0 else torch.lerp(state.unit_outputs[l], output, 1.0 / tau)
+            # Eq 9: lerp(old, new, 1/tau) = (1 - 1/tau) old + (1/tau) new
+            units[l] = output if exact else torch.lerp(state.unit_outputs[l], output, inv_tau[l])
             batch, _, height, width = output.shape
             mixed[l] = torch.bmm(attention[:, l:l + 1], units[l].view(batch, num_units, -1))  # (B, 1, C h w), Eq 10
             mixed[l] = mixed[l].view(batch, -1, height, width)  # (B, C, h, w)

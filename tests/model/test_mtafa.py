@@ -229,3 +229,33 @@ def test_overfits_one_tiny_batch(head):
         # The next-frame MSE: the upper layers' terms chase targets that keep changing (detach_targets).
         losses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
     assert losses[-1] < 0.15 * losses[0]
+
+
+def test_learned_time_constants_stay_at_least_one_and_train():
+    config = PRESETS["learned"]
+    model = MTAFAPredNet(config)
+    assert model.taus == pytest.approx(list(config.taus), rel=1e-6)
+    with torch.no_grad():
+        model.tau_logits.copy_(torch.tensor([-30.0, 0.0, 30.0]))
+    taus = model.taus
+    assert taus[0] >= 1.0 and taus[0] == pytest.approx(1.0, abs=1e-6) and taus[2] == pytest.approx(31.0, rel=1e-3)
+    frames, actions = random_sequences(2, 5, config, seed=3)
+    model(frames, actions).loss.backward()
+    assert model.tau_logits.grad is not None and model.tau_logits.grad[1].abs() > 0
+
+
+def test_the_cell_leak_moves_a_slow_cell_a_tau_th_of_the_way():
+    """leak = "cell": c(t) = (1 - 1/tau) c(t-1) + (1/tau) (f c(t-1) + i g), so the top layer's cell (whose
+    inputs are the state's, the same for both forms) moves 1/tau of the way of the plain ConvLSTM update's."""
+    frames, actions = random_sequences(2, 4, PRESETS["slow"], seed=5)
+    plain = randomised(MTAFAPredNet(PRESETS["slow"]))
+    leaky = MTAFAPredNet(PRESETS["slow_cell"])
+    leaky.load_state_dict(plain.state_dict())
+    with torch.no_grad():
+        state = run_steps(plain, frames, actions, 3)
+        _, plain_next, _ = plain.step(frames[:, 3], actions[:, 3], state)
+        _, leaky_next, _ = leaky.step(frames[:, 3], actions[:, 3], state)
+    top, tau = len(PRESETS["slow"].taus) - 1, PRESETS["slow"].taus[-1]
+    expected = state.cells[top] + (plain_next.cells[top] - state.cells[top]) / tau
+    torch.testing.assert_close(leaky_next.cells[top], expected, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(leaky_next.cells[top], plain_next.cells[top], atol=1e-3)
