@@ -7,7 +7,7 @@ they print figures and ratios against a baseline measured in the same run.
 import importlib
 import sys
 
-from collect.parsing import EXIT_USAGE, fail
+from commandline import EXIT_USAGE, fail
 
 BENCHMARKS = {
     "sim": "bench.sim",

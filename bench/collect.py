@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from collect.config import DEFAULT_VARIANTS, CollectConfig, controller_config
-from collect.parsing import parse
+from commandline import run_command
 
 GOAL_SINGLE = 0.85
 GOAL_SPEEDUP = 1.8
@@ -402,7 +402,10 @@ def format_table(rows: list[dict]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    cfg = parse(BenchConfig, argv, "linetracer-bench collect")
+    return run_command("linetracer-bench collect", BenchConfig, argv, _bench)
+
+
+def _bench(cfg: BenchConfig) -> int:
     rows = run(cfg)
     print(format_table(rows))
     return 0 if len({r["fingerprint"] for r in rows if r["kind"] == "collect"}) <= 1 else 1

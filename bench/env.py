@@ -18,7 +18,7 @@ import time
 from dataclasses import dataclass
 
 import gymnasium as gym
-import tyro
+from commandline import run_command
 
 import envs
 from envs import ControllerPolicy
@@ -94,7 +94,7 @@ def run(cfg: EnvBenchConfig) -> list[tuple[str, float, float]]:
     policy = ControllerPolicy(made, seed=cfg.seed)
     made.reset(seed=cfg.seed)  # builds the env's own Simulator before any timing
     raw_sim = Simulator(track, made.unwrapped.sim_config)
-    follower = LineFollower(made.unwrapped.controller_config, raw_sim.config.car, raw_sim.config.camera, cfg.seed)
+    follower = LineFollower(policy.follower.config, raw_sim.config.car, raw_sim.config.camera, cfg.seed)
     times: dict[str, list[float]] = {"raw": [], "make": [], "unwrapped": []}
     poses: list = []
     try:
@@ -136,8 +136,10 @@ def format_table(rows: list[tuple[str, float, float]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    cfg = tyro.cli(EnvBenchConfig, args=argv)
+    return run_command("linetracer-bench env", EnvBenchConfig, argv, _bench)
+
+
+def _bench(cfg: EnvBenchConfig) -> None:
     rows = run(cfg)
     print(f"LineTracer-v0 on {cfg.track!r}: {cfg.repeats} interleaved runs of {cfg.steps} steps per variant")
     print(format_table(rows))
-    return 0

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from collect import keys, open_dataset
-from collect.parsing import run_command
+from commandline import run_command
 from live.cli import run as live_run
 from live.config import LiveConfig
 from robot import Line, Track

@@ -22,10 +22,13 @@ import math
 import os
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import torch
+import tyro
 
 from envs import ControllerPolicy, LineTracerEnv
 from live.cli import footprint_car
@@ -36,7 +39,7 @@ from live.online import OnlineModel
 from model import ModelConfig, build_model
 from robot import ControllerConfig
 from viz import LiveLogger, live_blueprint, open_recording
-from bench.args import ArgumentParser
+from commandline import run_command
 
 GOAL_STEPS_PER_S = 1000
 GOAL_LOGGED_FRACTION = 0.7
@@ -76,8 +79,7 @@ def _checkpoint(arg: str | None, workdir: Path) -> tuple[Path, str]:
 
 
 def _env(track: str = "base", timeout_s: float = 1.0) -> LineTracerEnv:
-    return LineTracerEnv(track=track, track_seed=0, lost_line_timeout_s=timeout_s,
-                         controller_config=ControllerConfig().without_noise())
+    return LineTracerEnv(track=track, track_seed=0, lost_line_timeout_s=timeout_s)
 
 
 def _best_rate(run, repeats: int) -> tuple[float, float, dict]:
@@ -98,7 +100,7 @@ def _best_rate(run, repeats: int) -> tuple[float, float, dict]:
 
 def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> None:
     env = _env()
-    policy = ControllerPolicy(env)
+    policy = ControllerPolicy(env, config=ControllerConfig().without_noise())
     copy_last = OnlineModel(build_model("copy_last", ModelConfig(image_shape=tuple(model.config.image_shape))),
                             "copy_last")
     eager = OnlineModel(model, "eager", jit=False)
@@ -161,7 +163,7 @@ def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
                 samples.append((k + 1, _rss_mib()))
 
         long_env = _env(timeout_s=math.inf)
-        long_policy = ControllerPolicy(long_env)
+        long_policy = ControllerPolicy(long_env, config=ControllerConfig().without_noise())
         long_env.reset(seed=0)
         foot, track = footprint_car(long_env), long_env.unwrapped.track
         sink = logger = None
@@ -188,18 +190,32 @@ def _memory(model: torch.nn.Module, memory_steps: int, workdir: Path) -> None:
         print(f"| {label} | {first:.1f} | {end:.1f} | {slope:+.2f} | {result.steps:,} |")
 
 
+@dataclass(frozen=True)
+class LiveBenchConfig:
+    """The closed loop's speed and memory."""
+
+    what: tyro.conf.Positional[Literal["perf", "loop", "memory"]] = "perf"
+    """perf = loop + memory (the default)."""
+    checkpoint: str | None = None
+    """Model checkpoint (default: the shipped one, else a quick one)."""
+    steps: int = 3000
+    """(a) Control steps per timed run."""
+    repeats: int = 3
+    """(a) Timed runs per row (the best is kept)."""
+    memory_steps: int = 20000
+    """(b) Steps of the long run (100000 for the full check)."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.repeats < 1 or self.memory_steps < 1000:
+            raise ValueError(f"--steps and --repeats must be >= 1 and --memory-steps >= 1000, got {self.steps}, "
+                             f"{self.repeats}, {self.memory_steps}")
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="linetracer-bench live", description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="?", default="perf", choices=("perf", "loop", "memory"),
-                        help="perf = loop + memory (the default)")
-    parser.add_argument("--checkpoint", default=None, help="model checkpoint (default: shipped, else a quick one)")
-    parser.add_argument("--steps", type=int, default=3000, help="(a) control steps per timed run")
-    parser.add_argument("--repeats", type=int, default=3, help="(a) timed runs per row (best is kept)")
-    parser.add_argument("--memory-steps", type=int, default=20000,
-                        help="(b) steps of the long run (100000 for the full check)")
-    args = parser.parse_args(argv)
-    if args.steps < 1 or args.memory_steps < 1000:
-        parser.error("--steps >= 1; --memory-steps >= 1000")
+    return run_command("linetracer-bench live", LiveBenchConfig, argv, _bench)
+
+
+def _bench(args: LiveBenchConfig) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory(prefix="linetracer-bench-live-") as tmp:
@@ -215,7 +231,6 @@ def main(argv: list[str] | None = None) -> int:
                 _loop(model, args.steps, args.repeats, workdir)
             else:
                 _memory(model, args.memory_steps, workdir)
-    return 0
 
 
 if __name__ == "__main__":

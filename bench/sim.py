@@ -10,9 +10,26 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 
+from commandline import run_command
 from robot import LineFollower, Simulator, make_track
-from bench.args import ArgumentParser
+
+
+@dataclass(frozen=True)
+class SimBenchConfig:
+    """Control steps per second of the simulator."""
+
+    track: str = "base"
+    """Built-in track to drive."""
+    steps: int = 2000
+    """Control steps per timed run."""
+    repeats: int = 5
+    """Timed runs per row (the best is kept)."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 1 or self.repeats < 1:
+            raise ValueError(f"--steps and --repeats must be >= 1, got {self.steps}, {self.repeats}")
 
 
 def _rate(fn, steps: int, repeats: int) -> float:
@@ -27,11 +44,10 @@ def _rate(fn, steps: int, repeats: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = ArgumentParser(prog="linetracer-bench sim", description=__doc__.splitlines()[0])
-    parser.add_argument("--track", default="base")
-    parser.add_argument("--steps", type=int, default=2000, help="control steps per timed run")
-    parser.add_argument("--repeats", type=int, default=5, help="timed runs per row (best is kept)")
-    args = parser.parse_args(argv)
+    return run_command("linetracer-bench sim", SimBenchConfig, argv, _bench)
+
+
+def _bench(args: SimBenchConfig) -> None:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     sim = Simulator(make_track(args.track))
     ctl = LineFollower(seed=0)
@@ -77,4 +93,3 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {rate:,.0f} | {rate / base:.1%} |")
     full_rate = rows[-1][1]
     print(f"\nfull step: {full_rate:,.0f} steps/s (goal >= 2,500), {full_rate / base:.1%} of physics only (goal >= 85%)")
-    return 0

@@ -21,6 +21,8 @@ from contextlib import contextmanager
 from dataclasses import replace
 from pathlib import Path
 
+from collect.config import CollectConfig
+from collect.runner import run as collect
 from train.config import TrainConfig
 from train.rerun_log import TrainingLogger
 from train.evaluate import EvalConfig
@@ -37,8 +39,7 @@ def _dataset(given: Path | None, tmp: Path) -> Path:
     if given is not None:
         return given
     data = tmp / "data.zarr"
-    subprocess.run([sys.executable, "-m", "collect.cli", "--out", str(data), "--variants", "base,junction",
-                    "--episodes", "3", "--steps", "600", "--no-progress"], check=True, capture_output=True)
+    collect(CollectConfig(out=str(data), variants="base,junction", episodes=3, steps=600, progress=False))
     return data
 
 

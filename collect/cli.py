@@ -15,7 +15,7 @@ import sys
 from collections.abc import Sequence
 
 from collect.config import CollectConfig
-from collect.parsing import EXIT_INTERRUPTED, run_command
+from commandline import EXIT_INTERRUPTED, run_command
 
 PROG = "linetracer-collect"
 

@@ -14,7 +14,7 @@ import numpy as np
 import tyro
 
 from collect import keys
-from collect.parsing import run_command
+from commandline import run_command
 
 if TYPE_CHECKING:  # the command imports the reader (and zarr) only once its flags parse
     from collect.dataset import Dataset

@@ -21,7 +21,7 @@ import numpy as np
 from collect import keys
 from collect.config import NO_TRACK_SEED, EpisodeTask
 from collect.tracks import track_facts
-from envs import ControllerPolicy, LineTracerEnv
+from envs import ControllerPolicy, LineTracerEnv, run_episode
 from robot import BRANCHES, controller_config
 
 log = logging.getLogger(__name__)
@@ -87,15 +87,14 @@ def _env_key(task: EpisodeTask) -> tuple:
 def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
     key = _env_key(task)
     if key not in _ENVS:
-        settings = dict(start=task.start, lost_line_timeout_s=task.lost_line_timeout_s,
-                        controller_config=controller_config(task.explore))
+        settings = dict(start=task.start, lost_line_timeout_s=task.lost_line_timeout_s)
         if task.track_file:
             env = _json_track_env(task, settings)
         elif task.family is not None:
             env = LineTracerEnv(track=task.variant, family=task.family, **settings)
         else:
             env = LineTracerEnv(track=task.variant, **settings)
-        _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed)
+        _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed, config=controller_config(task.explore))
     return _ENVS[key]
 
 
@@ -143,54 +142,49 @@ def close_envs() -> None:
 
 
 def record_episode(task: EpisodeTask) -> EpisodeRecord:
-    """Drive one episode: exactly `task.steps` steps unless the env terminates it first.
+    """Drive one episode through the one episode loop (`envs.run_episode`): exactly `task.steps` steps unless
+    the env terminates it first.
 
     Step k stores what was observed at frame k (the reset's or the previous step's observation and
     info) and the command applied during (k, k+1] (the next step's `info["command"]`).
     """
     env, policy = _env_for(task)
     options = {"track_seed": task.track_seed} if task.track_seed != NO_TRACK_SEED else None
-    obs, info = env.reset(seed=task.seed, options=options)
-    policy.reset(task.controller_seed)
     follower = policy.follower
-    line_index = {name: i for i, name in enumerate(env.track.line_names())}
-    junction_names = tuple(j.name for j in env.track.junctions)
-    junction_index = {name: i for i, name in enumerate(junction_names)}
-
+    columns = {key: [] for key in RECORDED_KEYS}
     # Per step, references and Python scalars appended to lists (the env returns new arrays every step),
     # stacked once at the end: item assignment into preallocated arrays cost ~8 us a step.
-    image, sensors, wheel, pose, action, stamp = [], [], [], [], [], []
-    line, junction, at_fork, branch, cross, lost = [], [], [], [], [], []
-    for _ in range(task.steps):
+    image, sensors, wheel, pose, action, stamp = (columns[k] for k in (
+        keys.IMAGE, keys.LINE_SENSORS, keys.WHEEL_VELOCITY, keys.POSE, keys.ACTION, keys.TIMESTAMP))
+    line, junction, at_fork, branch, cross, lost = (columns[k] for k in (
+        keys.LABEL_LINE, keys.LABEL_JUNCTION, keys.LABEL_AT_FORK, keys.LABEL_BRANCH_CHOICE, keys.LABEL_CROSS_TRACK,
+        keys.LABEL_LINE_LOST))
+    names: dict = {}  # the episode's track's line and junction indices, filled at its first step
+
+    def record(k: int, obs: dict, info: dict, act: np.ndarray, next_info: dict) -> None:
+        if not names:
+            names["line"] = {name: i for i, name in enumerate(env.track.line_names())}
+            names["junction"] = {j.name: i for i, j in enumerate(env.track.junctions)}
         image.append(obs["image"])
         sensors.append(obs["line_sensors"])
         wheel.append(obs["wheel_velocity"])
         pose.append(info["pose"])
         stamp.append(info["sim_time_s"])
-        line.append(line_index[info["line"]])
-        junction.append(junction_index.get(info["junction"], keys.NO_JUNCTION))
+        line.append(names["line"][info["line"]])
+        junction.append(names["junction"].get(info["junction"], keys.NO_JUNCTION))
         cross.append(info["cross_track_m"])
         lost.append(info["line_lost_s"] > 0)
-        act = policy(obs)
         state = follower.state  # after act(): the fork flag and branch choice behind this command
         at_fork.append(state.at_fork)
         branch.append(_BRANCH_INDEX[state.branch])
-        obs, _, terminated, _, info = env.step(act)
-        action.append(info["command"])
-        if terminated:
-            break
+        action.append(next_info["command"])
 
-    columns = {
-        keys.IMAGE: image, keys.LINE_SENSORS: sensors, keys.WHEEL_VELOCITY: wheel, keys.POSE: pose,
-        keys.ACTION: action, keys.TIMESTAMP: stamp, keys.LABEL_LINE: line, keys.LABEL_JUNCTION: junction,
-        keys.LABEL_AT_FORK: at_fork, keys.LABEL_BRANCH_CHOICE: branch, keys.LABEL_CROSS_TRACK: cross,
-        keys.LABEL_LINE_LOST: lost,
-    }
+    episode = run_episode(env, policy, task.steps, seed=task.seed, options=options, policy_seed=task.controller_seed,
+                          on_step=record)
     data = {key: np.asarray(values, dtype=keys.DATA_SPECS[key][1]) for key, values in columns.items()}  # (T, ...)
-    lost_starts = int(np.count_nonzero(np.diff(data[keys.LABEL_LINE_LOST].astype(np.int8), prepend=0) == 1))
     return EpisodeRecord(
         variant=task.variant, track=env.track.name, seed=task.seed, track_seed=task.track_seed, data=data,
-        line_names=env.track.line_names(), junction_names=junction_names, laps=int(info["laps"]),
-        lap_completed=int(info["laps"]) >= 1, line_losses=lost_starts, episode_index=task.episode_index,
-        run=task.run, track_facts=track_facts(env.track),
+        line_names=env.track.line_names(), junction_names=tuple(j.name for j in env.track.junctions),
+        laps=episode.laps, lap_completed=episode.laps >= 1, line_losses=episode.line_losses,
+        episode_index=task.episode_index, run=task.run, track_facts=track_facts(env.track),
     )

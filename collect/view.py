@@ -17,10 +17,10 @@ import tyro
 from collect import keys
 from collect.dataset import open_dataset
 from collect.store import is_url
-from collect.parsing import run_command
+from commandline import run_command
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode
-from collect.flags import RerunFlag
+from commandline import RerunFlag
 from viz.sink import open_recording
 
 PROG = "linetracer-viz"

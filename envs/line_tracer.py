@@ -23,7 +23,8 @@ from robot.tracks import check_track_spec
 OBS_KEYS = ("image", "line_sensors", "wheel_velocity")
 INFO_KEYS = (
     "pose", "sim_time_s", "cross_track_m", "progress_m", "lap_progress_m", "laps", "track", "track_seed",
-    "line", "junction", "at_junction", "line_lost_s", "reward_progress", "reward_cross_track", "command",
+    "line", "junction", "at_junction", "line_lost_s", "line_lost_steps", "line_losses", "reward_progress",
+    "reward_cross_track", "command",
 )
 RESET_OPTION_KEYS = ("track", "start", "track_seed")
 START_MODES = ("default", "random")
@@ -150,6 +151,8 @@ class LineTracerEnv(gym.Env):
     tracks without one); `line`, the name of the nearest line, i.e. the branch the car is on (a branch
     still within half a line width of the main line counts as the main line, as in `Track.nearest`);
     `junction` (name or "") and `at_junction`; `line_lost_s`, how long the line has been out of sight;
+    `line_lost_steps`, the frames since reset with the line out of sight, and `line_losses`, the runs of them
+    (`robot.laps.LostLine`; the reset's frame never counts);
     `reward_progress`, `reward_cross_track`; `command` (2,) float32, the wheel command applied, rad/s.
 
     ## Arguments
@@ -167,7 +170,6 @@ class LineTracerEnv(gym.Env):
       floor across with the line painted; "human" opens the PyBullet GUI (needs a display) and paces
       steps to real time.
     - `sim_config=None`: `robot.SimConfig` (car, sensors, timing); "human" turns its `gui` on.
-    - `controller_config=None`: `robot.ControllerConfig` for `ControllerPolicy`; the env never uses it.
     - `family=None`: the `robot.FamilyConfig` (or a dict of its fields) the `procedural` track draws from;
       None: its defaults.
 
@@ -191,7 +193,6 @@ class LineTracerEnv(gym.Env):
         cross_track_penalty: float = 5.0,
         render_mode: str | None = None,
         sim_config: SimConfig | None = None,
-        controller_config: ControllerConfig | None = None,
         family: FamilyConfig | dict | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -207,13 +208,8 @@ class LineTracerEnv(gym.Env):
                 raise RuntimeError("render_mode='human' opens the PyBullet GUI, which needs a display "
                                    "(DISPLAY is unset); use render_mode='rgb_array' without one")
             sim_config = replace(sim_config, gui=True)
-        controller_config = controller_config or ControllerConfig(control_dt_s=sim_config.control_dt_s)
-        if abs(controller_config.control_dt_s - sim_config.control_dt_s) > 1e-12:
-            raise ValueError(f"controller_config.control_dt_s {controller_config.control_dt_s} differs from "
-                             f"sim_config.control_dt_s {sim_config.control_dt_s}")
         self.render_mode = render_mode
         self.sim_config = sim_config
-        self.controller_config = controller_config
         self.lost_line_timeout_s = float(lost_line_timeout_s)
         self.cross_track_penalty = float(cross_track_penalty)
         if isinstance(family, dict):
@@ -319,6 +315,7 @@ class LineTracerEnv(gym.Env):
         self._line, self._s_m, cross_m, main_s_m = entry.index.locate(x, y)
         entry.laps.reset(main_s_m)
         self._lost.reset()
+        self._lost_steps = self._losses = 0
         self._frame_due_s = time.perf_counter()
         info = self._get_info(o, x, y, cross_m, 0.0, 0.0, 0.0, np.zeros(2, dtype=np.float32))
         if self.render_mode == "human":
@@ -351,7 +348,11 @@ class LineTracerEnv(gym.Env):
                 progress_m = (progress_m + period / 2) % period - period / 2
         entry.laps.update(x, y, main_s_m)
         self._line, self._s_m = line, s_m
-        lost_s = self._lost.update(o.image, o.line_sensors) * self._dt_s
+        lost = self._lost.update(o.image, o.line_sensors)
+        if lost:
+            self._lost_steps += 1
+            self._losses += lost == 1  # a run of lost frames starts
+        lost_s = lost * self._dt_s
         x_min, y_min, x_max, y_max = entry.arena_m
         terminated = lost_s > self.lost_line_timeout_s + 1e-9 or not (x_min < x < x_max and y_min < y < y_max)
 
@@ -387,6 +388,8 @@ class LineTracerEnv(gym.Env):
             "junction": junction,
             "at_junction": junction != "",
             "line_lost_s": lost_s,
+            "line_lost_steps": self._lost_steps,
+            "line_losses": self._losses,
             "reward_progress": progress_m,
             "reward_cross_track": reward_cross_track,
             "command": command,
@@ -417,16 +420,20 @@ class LineTracerEnv(gym.Env):
 
 
 class ControllerPolicy:
-    """Scripted driving: `robot.LineFollower` with the env's car, camera and `controller_config`.
+    """Scripted driving: `robot.LineFollower` with the env's car and camera, and `config` (default: the
+    controller's defaults at the env's control period).
 
     `policy(obs)` returns the action (normalised wheel commands, clipped to [-1, 1]) for an observation
     of a single env; `policy.follower.state` holds the controller's branch choice and fork flag.
     """
 
-    def __init__(self, env: gym.Env, seed: int | None = 0) -> None:
-        base = env.unwrapped
-        cfg = base.sim_config
-        self.follower = LineFollower(base.controller_config, cfg.car, cfg.camera, seed)
+    def __init__(self, env: gym.Env, seed: int | None = 0, config: ControllerConfig | None = None) -> None:
+        cfg = env.unwrapped.sim_config
+        config = config or ControllerConfig(control_dt_s=cfg.control_dt_s)
+        if abs(config.control_dt_s - cfg.control_dt_s) > 1e-12:
+            raise ValueError(f"ControllerPolicy: config.control_dt_s {config.control_dt_s} differs from the env's "
+                             f"control period {cfg.control_dt_s}")
+        self.follower = LineFollower(config, cfg.car, cfg.camera, seed)
         self._scale = 1.0 / cfg.car.max_wheel_vel_rad_s
 
     def reset(self, seed: int | None = None) -> None:

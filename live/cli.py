@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from collect.parsing import run_command
+from commandline import run_command
 from envs import LineTracerEnv
 from live.config import LiveConfig, LiveError
 from live.gui import GuiOverlay
@@ -44,8 +44,7 @@ def make_env(cfg: LiveConfig) -> LineTracerEnv:
     """The env the run drives: the track, the termination timeout, PyBullet's window with --gui."""
     try:
         return LineTracerEnv(track=check_track_spec(cfg.track), track_seed=cfg.track_seed,
-                             lost_line_timeout_s=cfg.lost_line_timeout_s, sim_config=SimConfig(gui=cfg.gui),
-                             controller_config=controller_config(cfg.explore))
+                             lost_line_timeout_s=cfg.lost_line_timeout_s, sim_config=SimConfig(gui=cfg.gui))
     except (TrackError, ValueError, OSError) as err:
         raise LiveError(f"--track {cfg.track}: {err}") from None
 
@@ -96,7 +95,6 @@ def _finite(value):
 
 def run(cfg: LiveConfig) -> dict:
     """Drive as `cfg` says; returns what metrics.json holds."""
-    cfg.validate()
     sink_spec = parse_sink(cfg.rerun)
     torch.set_num_threads(cfg.threads)
     out = Path(cfg.out)
@@ -105,7 +103,7 @@ def run(cfg: LiveConfig) -> dict:
     try:
         image_shape = env.observation_space["image"].shape
         predictor, baselines, facts = build_predictors(cfg, image_shape)
-        policy = load_policy(cfg.policy, env, cfg.seed)
+        policy = load_policy(cfg.policy, env, cfg.seed, controller_config(cfg.explore))
         out.mkdir(parents=True, exist_ok=True)
         env.reset(seed=cfg.seed)  # builds the simulator, whose client --gui draws into
         track = env.unwrapped.track

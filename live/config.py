@@ -9,7 +9,7 @@ from pathlib import Path
 
 from live.loop import ROLLOUT_FEEDS
 from robot.tracks import check_track_spec
-from collect.flags import RerunFlag
+from commandline import RerunFlag
 
 # 1 s. With --compensate a delay of K costs K model steps per control step; the delayed controller loses
 # the line from K = 15 on (linetracer-bench live delay), so longer delays only measure its failure.
@@ -86,8 +86,8 @@ class LiveConfig:
     progress: bool = True
     """Show a progress bar."""
 
-    def validate(self) -> None:
-        """One-line `LiveError`s naming the flag (called by `run`, so tyro shows no error box)."""
+    def __post_init__(self) -> None:
+        """One-line `LiveError`s naming the flag."""
         if self.steps < 1:
             raise LiveError(f"--steps must be >= 1, got {self.steps}")
         for name in ("laps", "track_seed", "representation_every"):

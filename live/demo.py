@@ -20,7 +20,7 @@ from pathlib import Path
 
 
 from collect.config import CollectConfig
-from collect.parsing import run_command
+from commandline import run_command
 from live.cli import run as run_live
 from live.config import LiveConfig
 from train.config import TrainConfig
@@ -62,7 +62,7 @@ class DemoConfig:
     progress: bool = True
     """Progress bars."""
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         for name in ("episodes", "steps", "train_steps", "live_steps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
@@ -71,7 +71,6 @@ class DemoConfig:
 
 
 def run(cfg: DemoConfig) -> dict:
-    cfg.validate()
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "data.zarr"

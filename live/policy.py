@@ -16,14 +16,16 @@ import numpy as np
 
 from envs import ControllerPolicy
 from live.config import LiveError
+from robot import ControllerConfig
 
 Policy = Callable[[dict[str, np.ndarray]], np.ndarray]
 
 
-def load_policy(spec: str, env: gym.Env, seed: int) -> Policy:
-    """The controller (`spec` empty) or `module:callable`(env); a one-line `LiveError` if it cannot be loaded."""
+def load_policy(spec: str, env: gym.Env, seed: int, controller: ControllerConfig | None = None) -> Policy:
+    """The controller with `controller`'s settings (`spec` empty) or `module:callable`(env); a one-line
+    `LiveError` if it cannot be loaded."""
     if not spec:
-        return ControllerPolicy(env, seed=seed)
+        return ControllerPolicy(env, seed=seed, config=controller)
     module_name, _, attr = spec.partition(":")
     if not module_name or not attr:
         raise LiveError(f"--policy must be module:callable, got {spec!r}")
@@ -46,9 +48,4 @@ def load_policy(spec: str, env: gym.Env, seed: int) -> Policy:
         raise LiveError(f"--policy {spec}: returned {type(policy).__name__}, not a callable policy(obs) -> action")
     return policy
 
-
-def reset_policy(policy: Policy, seed: int) -> None:
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset(seed)
 

@@ -20,7 +20,7 @@ from pathlib import Path
 import torch
 
 from collect import open_dataset
-from collect.parsing import run_command
+from commandline import run_command
 from report import claims as claims_module
 from report import delay as delay_module
 from report.context import Context
@@ -36,7 +36,6 @@ STAGES_NAME = "stage_timings.json"
 
 def run(cfg: ReportConfig) -> dict:
     """Build the report; returns {"report": path, "claims": [...], "timings_s": {...}}."""
-    cfg.validate()
     torch.set_num_threads(1)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -101,7 +101,7 @@ class ReportConfig:
     def budget(self) -> Budget:
         return BUDGETS[self.mode]
 
-    def validate(self) -> None:
+    def __post_init__(self) -> None:
         if self.mode not in BUDGETS:
             raise ValueError(f"--mode must be one of {', '.join(BUDGETS)}, got {self.mode!r}")
         if len(self.seeds) < 1 or len(set(self.seeds)) != len(self.seeds):

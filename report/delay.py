@@ -6,9 +6,9 @@ steps ago, either as it is (delayed) or replaced by MT-AFA-PredNet's K-step open
 current frame (compensated). Measured: mean cross-track error and line losses per lap, and the fraction of
 the delay's cost that compensation recovers, (delayed - compensated) / (delayed - undelayed).
 
-Each drive is one `linetracer-run` (the closed loop is live/'s, which report/ does not import: STYLE.md's
-layering), run as a user would, `cfg.workers` at a time; its metrics.json is read back. Results are cached
-in DIR/delay.json, keyed by the checkpoint's step and the budget, so a second report reuses them.
+Each drive is one `linetracer-run` (`live.run`, the command's own code) in a spawned process, `cfg.workers` at
+a time (each drive is one core's work: the simulator and the model at batch 1). Results are cached in
+DIR/delay.json, keyed by the checkpoint's step and the budget, so a second report reuses them.
 """
 
 from __future__ import annotations
@@ -17,11 +17,13 @@ import json
 import logging
 import math
 import statistics
-import subprocess
-import sys
+import multiprocessing
 import tempfile
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+
+from live import LiveConfig
+from live import run as run_live
 
 from report.config import ReportConfig
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
@@ -39,16 +41,9 @@ MODES = ("undelayed", "delayed", "compensated")
 def _drive(checkpoint: Path, track: str, k: int, mode: str, laps: int, max_steps: int, feed: str) -> dict:
     """One `linetracer-run` drive; the row of the tables."""
     with tempfile.TemporaryDirectory(prefix="linetracer-report-delay-") as tmp:
-        args = ["--checkpoint", str(checkpoint), "--track", track, "--steps", str(max_steps), "--laps", str(laps),
-                "--sensor-delay", str(k), "--rollout-feed", feed, "--rerun", "none", "--representation-every", "0",
-                "--out", tmp, "--no-progress"]
-        if mode == "compensated":
-            args.append("--compensate")
-        done = subprocess.run([sys.executable, "-m", "live.cli", *args], capture_output=True, text=True)
-        if done.returncode != 0:
-            last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
-            raise ValueError(f"linetracer-run {' '.join(args[2:8])}: {last}")
-        m = json.loads((Path(tmp) / "metrics.json").read_text())
+        m = run_live(LiveConfig(out=Path(tmp), checkpoint=Path(checkpoint), track=track, steps=max_steps, laps=laps,
+                                sensor_delay=k, compensate=mode == "compensated", rollout_feed=feed, rerun="none",
+                                representation_every=0, progress=False))
     delayed_mse = m["delayed_frame_vs_current"]["mse_binary"] if k else 0.0
     # Binarised, as the policy sees it, in the same run as the delayed frame's column.
     policy_mse = m["compensated_vs_current"]["mse_binary"] if mode == "compensated" else delayed_mse
@@ -74,9 +69,11 @@ def run_delays(cfg: ReportConfig, runs: dict[str, Path]) -> tuple[dict, bool]:
     jobs = [(track, k, mode) for track in setup["tracks"] for k in setup["delays"]
             for mode in (("undelayed",) if k == 0 else ("delayed", "compensated"))]
     log.info("delay: %d drives of %s, %d at a time", len(jobs), name, cfg.workers)
-    with ThreadPoolExecutor(cfg.workers) as pool:  # each thread waits on its own linetracer-run process
-        rows = list(pool.map(lambda job: _drive(checkpoint, *job, setup["laps"], setup["max_steps"],
-                                                setup["rollout_feed"]), jobs))
+    # Spawned, not forked: a forked child would inherit this process's torch thread pool and PyBullet state.
+    with ProcessPoolExecutor(cfg.workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        futures = [pool.submit(_drive, checkpoint, *job, setup["laps"], setup["max_steps"], setup["rollout_feed"])
+                   for job in jobs]
+        rows = [future.result() for future in futures]
     result = {"setup": setup, "rows": rows}
     cache_path.write_text(json.dumps(result, indent=1))
     return result, True

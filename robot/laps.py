@@ -1,5 +1,5 @@
-"""Laps and line losses, defined once: `LineTracer-v0`'s info (and so every dataset's laps and line
-losses, collect/record.py) and `linetracer-sim`'s report (robot/drive.py) both count with these.
+"""Laps and line losses, defined once: `LineTracer-v0`'s info counts with these, and so does every episode
+loop and every dataset through it (envs/episode.py).
 
 A lap is the main line's length of progress along it, measured at the main line's nearest point (so
 it keeps counting while the car drives a branch beside the main line) and kept on the strand driven

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.command import run_command
+from commandline import run_command
 from robot.family import FamilyConfig, turn_radii_m
 from robot.floor import write_png
 from robot.track import Track, check_floor_size, rasterize

@@ -1,4 +1,4 @@
-"""Every `linetracer-*` command keeps one convention (robot/command.py, README "Exit codes"): a usage error
+"""Every `linetracer-*` command keeps one convention (commandline/command.py, README "Exit codes"): a usage error
 (a bad flag, a missing input, an impossible value) is exit status 2 and one stderr line `PROG: error: ...`;
 a failure at run time is 1, Ctrl-C 130; the shared flags (`--explore`, `--rerun`) parse alike."""
 
@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from robot.command import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, parse, run_command
+from commandline import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, parse, run_command
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]

@@ -6,15 +6,16 @@ The graph is copied here as data: a change to it is a design decision, made in b
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("robot", "envs", "collect", "model", "train", "viz", "live", "report", "bench")
+PACKAGES = ("commandline", "robot", "envs", "collect", "model", "train", "viz", "live", "report", "bench")
 # package -> the project packages it may import (itself always). bench -> any package, but nothing
 # imports report or bench: the more specific rule wins, so bench may not import report either.
 ALLOWED = {
     "bench": {"robot", "envs", "collect", "model", "train", "viz", "live"},
-    "report": {"envs", "robot", "model", "collect", "train", "viz"},
+    "report": {"envs", "robot", "model", "collect", "train", "viz", "live"},
     "live": {"envs", "robot", "model", "collect", "train", "viz"},
     "train": {"model", "collect", "viz"},
     "collect": {"envs", "robot", "viz"},
@@ -22,9 +23,12 @@ ALLOWED = {
     "robot": set(),
     "model": set(),
     "viz": set(),
+    "commandline": set(),
 }
+ANYONE_MAY_IMPORT = {"commandline"}  # the command convention: parsing, one-line errors, exit codes
+COMMANDLINE_MAY_IMPORT = {"tyro"}  # and the standard library
 TORCH_OK = {"model", "train", "live", "report", "bench"}
-GYM_FREE = {"robot", "model", "viz"}  # robot -> pybullet, numpy; model -> torch; viz -> rerun, numpy
+GYM_FREE = {"robot", "model", "viz", "commandline"}  # robot -> pybullet, numpy; model -> torch; viz -> rerun, numpy
 IMPORT_CALLS = {"import_module", "__import__"}  # importlib.import_module("x") and __import__("x") with a literal
 
 
@@ -46,12 +50,31 @@ def imported_roots(source: str, filename: str = "<source>") -> list[tuple[int, s
     return found
 
 
+def project_modules_run(source: str, filename: str = "<source>") -> list[tuple[int, str]]:
+    """(line, module) of every project module a command list in `source` runs as `python -m MODULE`: a list
+    or tuple literal holding "-m" and then a project module's name. Such a subprocess is an import the
+    walk above cannot see (shared/STYLE.md: call the code instead)."""
+    found = []
+    for node in ast.walk(ast.parse(source, filename)):
+        if isinstance(node, (ast.List, ast.Tuple)):
+            items = node.elts
+            for flag, module in zip(items, items[1:]):
+                if (isinstance(flag, ast.Constant) and flag.value == "-m" and isinstance(module, ast.Constant)
+                        and isinstance(module.value, str) and module.value.split(".")[0] in ALLOWED):
+                    found.append((module.lineno, module.value))
+    return found
+
+
 def violations(package: str, source: str, where: str) -> list[str]:
-    """One line per import of `source` (a module of `package`) that crosses the layering."""
-    allowed = ALLOWED[package]
-    problems = []
+    """One line per import of `source` (a module of `package`) that crosses the layering, and per project
+    module it runs in a subprocess."""
+    allowed = ALLOWED[package] | ANYONE_MAY_IMPORT
+    problems = [f"{where}:{line}: {package}/ runs {module} in a subprocess (call the code: an import the "
+                "layering can see)" for line, module in project_modules_run(source, where)]
     for line, name in imported_roots(source, where):
         at = f"{where}:{line}"
+        if package == "commandline" and name not in sys.stdlib_module_names and name not in COMMANDLINE_MAY_IMPORT:
+            problems.append(f"{at}: commandline/ imports {name} (only tyro and the standard library)")
         if name in ALLOWED and name != package and name not in allowed:
             problems.append(f"{at}: {package}/ imports {name}/ (allowed: {', '.join(sorted(allowed)) or 'none'})")
         if name == "torch" and package not in TORCH_OK:
@@ -64,7 +87,7 @@ def violations(package: str, source: str, where: str) -> list[str]:
 def test_the_graph_is_the_style_guides():
     assert set(ALLOWED) == set(PACKAGES)
     assert all(package not in allowed for package, allowed in ALLOWED.items())
-    assert [p for p, allowed in ALLOWED.items() if "live" in allowed] == ["bench"]
+    assert sorted(p for p, allowed in ALLOWED.items() if "live" in allowed) == ["bench", "report"]
     assert not any({"report", "bench"} & allowed for allowed in ALLOWED.values())
 
 
@@ -87,6 +110,27 @@ def test_the_walk_finds_lazy_imports_and_names_file_and_line():
         "robot/x.py:7: robot/ imports gymnasium",
     ]
     assert violations("bench", source, "bench/x.py") == []
+    assert violations("commandline", "import tyro, argparse\nimport numpy\nfrom robot import Track\n", "c.py") == [
+        "c.py:2: commandline/ imports numpy (only tyro and the standard library)",
+        "c.py:3: commandline/ imports robot (only tyro and the standard library)",
+        "c.py:3: commandline/ imports robot/ (allowed: none)",
+    ]
+    assert violations("robot", "from commandline import run_command\n", "robot/x.py") == []  # anyone may
+
+
+def test_a_subprocess_that_runs_a_project_module_is_an_import_the_layering_sees():
+    source = (
+        "import subprocess, sys\n"
+        "subprocess.run([sys.executable, '-m', 'live.cli', '--steps', '5'])\n"
+        "subprocess.run((sys.executable, '-m',\n    'collect.cli'))\n"
+        "subprocess.run([sys.executable, '-m', 'pytest'])\n"  # not the project's: allowed
+        "subprocess.run([sys.executable, '-c', 'import live'])\n"
+    )
+    assert project_modules_run(source) == [(2, "live.cli"), (4, "collect.cli")]
+    assert violations("bench", source, "bench/x.py") == [
+        "bench/x.py:2: bench/ runs live.cli in a subprocess (call the code: an import the layering can see)",
+        "bench/x.py:4: bench/ runs collect.cli in a subprocess (call the code: an import the layering can see)",
+    ]
 
 
 def test_every_module_keeps_to_the_layering():

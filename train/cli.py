@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import logging
 
-from collect.parsing import run_command
+from commandline import run_command
 from train.config import TrainConfig
 from train.trainer import run
 

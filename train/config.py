@@ -8,7 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from collect.flags import RerunFlag
+from commandline import RerunFlag, rerun_words
 
 # Fields that may change between a run and its `--resume` without changing what is computed.
 RESUMABLE_FIELDS = ("steps", "resume", "rerun", "progress", "device")
@@ -79,7 +79,7 @@ class TrainConfig:
     eval_every: int = 250
     """Steps between validation losses and checkpoints."""
     log_every: int = 500
-    """Rerun sink: file [PATH] (default RUN_DIR/train.rrd), spawn (open a viewer), connect [ADDR], or none."""
+    """Steps between validation sequences logged to Rerun with the model's internals (0: none)."""
     rerun: RerunFlag = "file"
     """Rerun sink: file (RUN_DIR/train.rrd), spawn (open a viewer), 'connect ADDR', or none."""
     resume: bool = False
@@ -95,8 +95,8 @@ class TrainConfig:
     progress: bool = True
     """Show a progress bar."""
 
-    def validate(self) -> None:
-        """One-line ValueErrors naming the flag (called by `run`, so tyro shows no error box)."""
+    def __post_init__(self) -> None:
+        """One-line ValueErrors naming the flag."""
         positive = {"steps": self.steps, "batch": self.batch, "eval_every": self.eval_every}
         for name, value in positive.items():
             if value < 1:
@@ -132,6 +132,7 @@ class TrainConfig:
             raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
         if self.grad_clip < 0 or self.log_every < 0:
             raise ValueError("--grad-clip and --log-every must be >= 0")
+        rerun_words(self.rerun)
 
     def to_dict(self) -> dict[str, Any]:
         return {k: (str(v) if isinstance(v, Path) else list(v) if isinstance(v, tuple) else v)

@@ -19,7 +19,7 @@ import torch
 
 from collect import keys, open_dataset
 from collect.dataset import Dataset
-from collect.parsing import run_command
+from commandline import run_command
 from model import ModelConfig, build_model
 from train.activity import has_layers, layer_activity
 from train.checkpoint import load_checkpoint
@@ -59,6 +59,14 @@ class EvalConfig:
     """Steps between rollout starts within an episode."""
     threads: int = 0
     """torch CPU threads; 0: automatic (train/threads.py)."""
+
+    def __post_init__(self) -> None:
+        if self.episodes not in ("val", "all"):
+            raise ValueError(f"--episodes must be val or all, got {self.episodes!r}")
+        if self.horizon < 1 or self.rollout_every < 1:
+            raise ValueError(f"--horizon and --rollout-every must be >= 1, got {self.horizon}, {self.rollout_every}")
+        if self.threads < 0:
+            raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
 
 
 @dataclass
@@ -240,10 +248,6 @@ def markdown_table(report: dict) -> str:
 
 
 def run(cfg: EvalConfig) -> dict:
-    if cfg.episodes not in ("val", "all"):
-        raise ValueError(f"--episodes must be val or all, got {cfg.episodes!r}")
-    if cfg.horizon < 1 or cfg.rollout_every < 1:
-        raise ValueError("--horizon and --rollout-every must be >= 1")
     torch.set_num_threads(resolve_threads(cfg.threads))
     dataset = open_dataset(cfg.data)
     main_model, main_ckpt = load_model(cfg.checkpoint)

@@ -274,7 +274,6 @@ def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: 
 def run(cfg: TrainConfig) -> TrainResult:
     """Train as `cfg` says; returns where the checkpoint is and the final losses. Under torchrun, every
     rank calls this (train/distributed.py)."""
-    cfg.validate()
     torch.set_num_threads(resolve_threads(cfg.threads))
     world = init_world(cfg.device)
     try:

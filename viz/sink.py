@@ -5,15 +5,7 @@ dataset view can be open in one process. A file sink writes `PATH` and, beside i
 the rerun-sdk version that wrote it: .rrd files are not stable across Rerun versions, and
 `pyproject.toml` pins the minor version for that reason.
 
-CLI spellings (`--rerun ...`, the type `collect.flags.RerunFlag`), parsed by `parse_sink`:
-
-| spec | effect |
-|---|---|
-| `file` | write the caller's default path (e.g. RUN_DIR/train.rrd) |
-| `file PATH` | write PATH instead |
-| `spawn` | start a viewer on port 9876 (or reuse one there) and stream to it |
-| `connect` / `connect ADDR` | stream to a running viewer; ADDR is `rerun+http://HOST:PORT/proxy` or `HOST:PORT` |
-| `none` | log nothing (the loggers accept the `None` stream and return at once) |
+CLI spellings: `commandline.flags`'s table (the type `RerunFlag`), read by `parse_sink`.
 
 With `spawn` and `connect`, a path given to `open_recording` is written too, so the file exists
 whichever way the run was watched.
@@ -29,17 +21,17 @@ import re
 import shutil
 import subprocess
 import sys
-from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import rerun as rr
 import rerun.blueprint as rrb
 
+from commandline.flags import SINK_KINDS, rerun_words
+
 log = logging.getLogger(__name__)
 
 RERUN_SDK_VERSION = rr.__version__
-SINK_KINDS = ("file", "spawn", "connect", "none")
 DEFAULT_VIEWER_PORT = 9876
 SIDECAR_SUFFIX = ".json"
 # Closing a stream waits at most this long for a viewer that never answered (Rerun's own default is
@@ -61,35 +53,10 @@ class SinkSpec:
             raise ValueError(f"SinkSpec.target must be empty for {self.kind!r}, got {self.target!r}")
 
 
-def parse_sink(text: str | Sequence[str]) -> SinkSpec:
-    """`file`, `file PATH`, `spawn`, `connect`, `connect ADDR` or `none`, as one string or its words; a
-    one-line ValueError otherwise."""
-    words = text.split() if isinstance(text, str) else [word for part in text for word in part.split()]
-    text = " ".join(words)
-    if not words or words[0] not in SINK_KINDS:
-        raise ValueError(f"--rerun must be one of: file [PATH], spawn, connect [ADDR], none; got {text!r}")
-    kind, rest = words[0], words[1:]
-    if kind in ("spawn", "none"):
-        if rest:
-            raise ValueError(f"--rerun {kind} takes no argument, got {text!r}")
-        return SinkSpec(kind)
-    if len(rest) > 1:
-        raise ValueError(f"--rerun {kind} takes at most one argument, got {text!r}")
-    if kind == "connect" and rest:
-        return SinkSpec(kind, viewer_url(rest[0]))
-    return SinkSpec(kind, rest[0] if rest else None)
-
-
-def viewer_url(address: str) -> str:
-    """A Rerun 0.41 gRPC URL (`rerun+http://HOST:PORT/proxy`) from itself or from `HOST:PORT`."""
-    if re.fullmatch(r"rerun(\+https?)?://[^/\s]+/proxy", address):
-        return address
-    if re.fullmatch(r"[\w.\-]+:\d{1,5}", address):
-        return f"rerun+http://{address}/proxy"
-    raise ValueError(
-        f"--rerun connect needs rerun+http://HOST:PORT/proxy (or rerun://, rerun+https://) or HOST:PORT, "
-        f"got {address!r}"
-    )
+def parse_sink(text: str) -> SinkSpec:
+    """The sink a `--rerun` value names (`commandline.flags.rerun_words`); a one-line ValueError otherwise."""
+    kind, target = rerun_words(text)
+    return SinkSpec(kind, target)
 
 
 class RerunSink:
@@ -120,7 +87,7 @@ class RerunSink:
 
 def open_recording(
     application_id: str,
-    sink: SinkSpec | str | Sequence[str] = "file",
+    sink: SinkSpec | str = "file",
     path: Path | str | None = None,
     blueprint: rrb.Blueprint | None = None,
     recording_id: str | None = None,

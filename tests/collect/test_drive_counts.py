@@ -1,16 +1,18 @@
-"""One definition of laps and line losses (robot.laps): `linetracer-sim`'s drive (robot.drive) and a
-recorded episode (the env's info through collect.record, as a dataset stores it) count the same drive alike."""
+"""One definition of laps and line losses (robot.laps, counted in the env's info): `linetracer-sim`'s drive
+(envs.drive) and a recorded episode (collect.record, as a dataset stores it) run the one episode loop and count
+the same drive alike; a dataset's line losses are the runs of its per-frame label."""
 
 import dataclasses
 import json
 
+import numpy as np
 import pytest
 
 from collect import keys
 from collect.config import NO_TRACK_SEED, EpisodeTask
 from collect.record import record_episode
 from robot import FamilyConfig, Track, make_track, procedural_track
-from robot.drive import drive
+from envs.drive import drive
 
 STEPS = 3000
 
@@ -36,9 +38,11 @@ def _junction() -> Track:
 
 
 @pytest.mark.parametrize("make", [_gappy_base, _small_figure_eight, _junction])
-def test_sim_and_dataset_count_the_same_laps_and_losses(make):
+def test_sim_and_dataset_count_the_same_laps_and_losses(make, tmp_path):
     track, seed = make(), 3
-    report = drive(track, STEPS, seed)
+    path = tmp_path / f"{track.name}.json"
+    path.write_text(json.dumps(track.to_dict()))
+    report = drive(str(path), STEPS, seed)
     task = EpisodeTask(episode_index=0, run=0, variant="drive", variant_episode=0, seed=seed, controller_seed=seed,
                        track_seed=NO_TRACK_SEED, steps=STEPS, start="default", explore=True,
                        lost_line_timeout_s=float("inf"), track_file=json.dumps(track.to_dict(), sort_keys=True))
@@ -46,7 +50,9 @@ def test_sim_and_dataset_count_the_same_laps_and_losses(make):
     assert len(episode.data[keys.ACTION]) == STEPS  # not ended early: the same drive
     assert report.laps == episode.laps >= 1
     assert report.line_losses == episode.line_losses
-    assert report.line_lost_steps == int(episode.data[keys.LABEL_LINE_LOST].sum())
+    lost = episode.data[keys.LABEL_LINE_LOST]
+    assert report.line_lost_steps == int(lost.sum())
+    assert episode.line_losses == int(np.count_nonzero(np.diff(lost.astype(np.int8), prepend=0) == 1))
     if track.name == "gappy":
         assert report.line_losses > 0  # the line is lost at some gaps, not at every one the camera misses
         assert report.line_losses < track.line("main").length_m / 0.43

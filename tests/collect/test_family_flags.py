@@ -7,7 +7,7 @@ import sys
 
 from collect.cli import main
 from collect.config import CollectConfig
-from collect.parsing import parse
+from commandline import parse
 
 BAD = ["--out", "unused.zarr", "--variants", "procedural", "--family.width-m", "0.001", "0.02"]
 

@@ -119,13 +119,13 @@ def test_vector_envs_run_separate_simulations(vector_env) -> None:
 @pytest.mark.parametrize(
     ("track", "kwargs", "branch"),
     [("base", {}, None), ("random", {"track_seed": 1}, None),
-     ("junction", {"controller_config": ControllerConfig(branch_probs=(0.0, 1.0, 0.0))}, "loop_right")],
+     ("junction", {"config": ControllerConfig(branch_probs=(0.0, 1.0, 0.0))}, "loop_right")],
 )
 def test_controller_drives_a_lap_without_termination(track: str, kwargs: dict, branch: str | None) -> None:
-    env = gym.make(ENV_ID, track=track, **kwargs)
+    env = gym.make(ENV_ID, track=track, **{k: v for k, v in kwargs.items() if k != "config"})
     obs, info = env.reset(seed=0)
     lap_m = env.unwrapped.track.line("main").length_m
-    policy = ControllerPolicy(env, seed=0)
+    policy = ControllerPolicy(env, seed=0, config=kwargs.get("config"))
     lines, steps, worst_progress_m, worst_cross_m = set(), 0, 0.0, 0.0
     while info["laps"] < 1:
         obs, reward, terminated, truncated, info = env.step(policy(obs))

@@ -20,7 +20,11 @@ STEPS = 160
 
 
 def _env(track: str = "base") -> LineTracerEnv:
-    return LineTracerEnv(track=track, controller_config=ControllerConfig().without_noise())
+    return LineTracerEnv(track=track)
+
+
+def _controller(env: LineTracerEnv) -> ControllerPolicy:
+    return ControllerPolicy(env, config=ControllerConfig().without_noise())
 
 
 def _one_episode_dataset(frames: np.ndarray, actions: np.ndarray) -> Dataset:
@@ -42,7 +46,7 @@ def test_online_error_equals_linetracer_eval_on_the_recorded_episode(tiny_model,
     env = _env("junction")
     predictor = OnlineModel(tiny_model, "mtafa", jit=jit)
     assert predictor.traced == jit
-    result = drive(env, ControllerPolicy(env), predictor, LoopConfig(steps=STEPS, seed=3, record=True))
+    result = drive(env, _controller(env), predictor, LoopConfig(steps=STEPS, seed=3, record=True))
     env.close()
     frames, actions = result.trace[keys.IMAGE], result.trace[keys.ACTION]
     assert frames.shape == (STEPS, 8, 12) and actions.shape == (STEPS, 2)
@@ -62,7 +66,7 @@ class _Recording:
     """The controller, keeping every image it was given."""
 
     def __init__(self, env):
-        self.inner = ControllerPolicy(env)
+        self.inner = _controller(env)
         self.images = []
 
     def reset(self, seed):
