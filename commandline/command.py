@@ -42,9 +42,8 @@ class _Rejected(Exception):
 
 
 def _flag(argument) -> str:
-    """`--steps` (or the metavar of a positional) of one of tyro's argument definitions."""
-    invocation = argument.get_invocation_text()[1]  # e.g. "--steps INT"
-    return invocation.split()[0] if invocation else "an argument"
+    """`--steps` (or a positional's name) of one of tyro's argument definitions."""
+    return str(argument.display_name())
 
 
 def _reject(event) -> None:
@@ -53,7 +52,7 @@ def _reject(event) -> None:
 
     if isinstance(event, errors.InstantiationFailure):  # a config's __post_init__, or a value of the wrong type
         message = " ".join(str(event.message).split())
-        if event.argument is not None:
+        if event.argument is not None and not message.startswith(_flag(event.argument)):
             message = f"{_flag(event.argument)}: {message}"
     elif isinstance(event, errors.UnrecognizedArgs):
         message = f"unrecognized arguments: {' '.join(event.tokens)} (--help lists the flags)"
@@ -132,7 +131,7 @@ def _arguments(cfg, prefix: str, skip: Sequence[str] = ()) -> list[str]:
             continue
         value, hint = getattr(cfg, field.name), hints[field.name]
         markers = getattr(hint, "__metadata__", ())
-        if tyro.conf.Positional.__metadata__[0] in markers:
+        if any(marker is tyro.conf.Positional for marker in markers):
             positional += _words(value, markers)
             continue
         default = (field.default if field.default is not dataclasses.MISSING else

@@ -20,16 +20,16 @@ from pathlib import Path
 
 
 from collect.config import CollectConfig
-from commandline import run_command
+from commandline import command_line, run_command
 from live.cli import run as run_live
 from live.config import LiveConfig
 from train.config import TrainConfig
 from train.evaluate import EvalConfig, markdown_table
 from train.evaluate import run as evaluate
-from train.pipeline import (QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_command, collect_dataset, side_by_side,
-                            train_all, train_command)
+from train.pipeline import QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_dataset, side_by_side, train_all
 
 PROG = "linetracer-demo"
+RUN_ONLY = ("progress",)  # fields of the printed commands that change how a step shows, not what it computes
 DEMO_VARIANTS = "base,variant1,variant2,variant3,junction"
 # (run directory, --model, --head): what the demo trains, MT-AFA-PredNet first.
 DEMO_RUNS = (
@@ -81,7 +81,7 @@ def run(cfg: DemoConfig) -> dict:
     collect_cfg = CollectConfig(out=str(data), variants=DEMO_VARIANTS, episodes=cfg.episodes, steps=cfg.steps,
                                 seed=cfg.seed, workers=cfg.workers, progress=cfg.progress)
     collect_dataset(collect_cfg)
-    commands.append(collect_command(collect_cfg))
+    commands.append(command_line("linetracer-collect", collect_cfg, skip=RUN_ONLY))
     timings["collect_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -89,7 +89,8 @@ def run(cfg: DemoConfig) -> dict:
     train_cfgs = [TrainConfig(data=str(data), out=runs[name], steps=cfg.train_steps, seed=cfg.seed, model=model,
                               head=head, progress=cfg.progress) for name, model, head in DEMO_RUNS]
     trained = train_all(train_cfgs, progress=cfg.progress)
-    commands += [train_command(c) for c in train_cfgs]
+    # resume and threads: how train_all runs them side by side, not what they compute
+    commands += [command_line("linetracer-train", c, skip=(*RUN_ONLY, "resume", "threads")) for c in train_cfgs]
     timings["train_s"] = time.perf_counter() - t0
     processes, threads = side_by_side(len(train_cfgs))
 
@@ -99,17 +100,15 @@ def run(cfg: DemoConfig) -> dict:
                           baselines=tuple(runs[n] for n, _, _ in DEMO_RUNS[1:]), horizon=QUICK_HORIZON,
                           rollout_every=QUICK_ROLLOUT_EVERY)
     report = evaluate(eval_cfg)
-    commands.append(f"linetracer-eval --checkpoint {runs['mtafa']} --data {data} --out {eval_out} --horizon "
-                    f"{eval_cfg.horizon} --rollout-every {eval_cfg.rollout_every} --baselines "
-                    + " ".join(str(runs[n]) for n, _, _ in DEMO_RUNS[1:]))
+    commands.append(command_line("linetracer-eval", eval_cfg))
     timings["eval_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     live_dir = out / "live"
-    live = run_live(LiveConfig(out=live_dir, checkpoint=runs["mtafa"], track="junction", steps=cfg.live_steps,
-                               seed=cfg.seed, baselines=(runs["prednet"],), progress=cfg.progress))
-    commands.append(f"linetracer-run --checkpoint {runs['mtafa']} --track junction --steps {cfg.live_steps} "
-                    f"--out {live_dir} --baselines {runs['prednet']}")
+    live_cfg = LiveConfig(out=live_dir, checkpoint=runs["mtafa"], track="junction", steps=cfg.live_steps,
+                          seed=cfg.seed, baselines=(runs["prednet"],), progress=cfg.progress)
+    live = run_live(live_cfg)
+    commands.append(command_line("linetracer-run", live_cfg, skip=RUN_ONLY))
     timings["live_s"] = time.perf_counter() - t0
 
     summary = {"eval": str(eval_out), "live": live, "timings_s": {k: round(v, 1) for k, v in timings.items()},

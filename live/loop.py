@@ -36,6 +36,7 @@ import torch
 from tqdm import tqdm
 
 from collect import keys
+from envs import Episode, run_episode
 from live.online import LatencyHistogram, OnlineModel, PairScore
 
 ROLLOUT_FEEDS = ("soft", "binary")
@@ -80,27 +81,14 @@ class LoopConfig:
 
 @dataclass
 class LoopResult:
-    """What one run of the loop measured (the running sums start at zero)."""
+    """What one run of the loop measured: the episode (`envs.Episode`: steps, laps, line losses, cross-track
+    error, times) and the predictors' scores."""
 
+    episode: Episode = field(default_factory=Episode)
     predictor: OnlineModel | None = None
     baselines: Sequence[OnlineModel] = ()
     sensor_delay: int = 0
     compensate: bool = False
-    steps: int = 0
-    terminated: bool = False
-    laps: int = 0
-    lap_length_m: float = 0.0
-    lap_progress_m: float = 0.0
-    cross_track_sum_m: float = 0.0
-    cross_track_sq_sum_m2: float = 0.0
-    cross_track_max_m: float = 0.0
-    line_losses: int = 0
-    lost_steps: int = 0
-    wall_s: float = 0.0
-    cpu_s: float = 0.0
-    """CPU time of the process over the loop (all its threads): on a shared machine, the time the loop would
-    take on a core of its own."""
-    sim_time_s: float = 0.0
     rollout_latency: LatencyHistogram = field(default_factory=LatencyHistogram)
     compensated: PairScore = field(default_factory=PairScore)
     """The policy's input (the compensated prediction) against the frame the camera sees at the same step."""
@@ -109,30 +97,30 @@ class LoopResult:
     trace: dict[str, np.ndarray] | None = None
 
     @property
-    def laps_driven(self) -> float:
-        return self.lap_progress_m / self.lap_length_m if self.lap_length_m > 0 else math.nan
+    def steps(self) -> int:
+        return self.episode.steps
 
     @property
-    def cross_track_mean_m(self) -> float:
-        return self.cross_track_sum_m / self.steps if self.steps else math.nan
+    def terminated(self) -> bool:
+        return self.episode.terminated
 
     def metrics(self) -> dict:
         """Everything for metrics.json (plain JSON types)."""
-        laps_driven = self.laps_driven
-        predictor = self.predictor
+        ep, predictor = self.episode, self.predictor
+        laps_driven = ep.laps_driven
         out = {
-            "steps": self.steps,
-            "sim_time_s": self.sim_time_s,
-            "terminated": self.terminated,
-            "laps": self.laps,
+            "steps": ep.steps,
+            "sim_time_s": ep.sim_time_s,
+            "terminated": ep.terminated,
+            "laps": ep.laps,
             "laps_driven": laps_driven,
-            "lap_length_m": self.lap_length_m,
-            "cross_track_mean_m": self.cross_track_mean_m,
-            "cross_track_rms_m": math.sqrt(self.cross_track_sq_sum_m2 / self.steps) if self.steps else math.nan,
-            "cross_track_max_m": self.cross_track_max_m,
-            "line_losses": self.line_losses,
-            "line_losses_per_lap": self.line_losses / laps_driven if laps_driven > 0 else math.nan,
-            "line_lost_fraction": self.lost_steps / self.steps if self.steps else math.nan,
+            "lap_length_m": ep.lap_length_m,
+            "cross_track_mean_m": ep.cross_track_mean_m,
+            "cross_track_rms_m": ep.cross_track_rms_m,
+            "cross_track_max_m": ep.cross_track_max_m,
+            "line_losses": ep.line_losses,
+            "line_losses_per_lap": ep.line_losses / laps_driven if laps_driven > 0 else math.nan,
+            "line_lost_fraction": ep.line_lost_steps / ep.steps if ep.steps else math.nan,
             "sensor_delay": self.sensor_delay,
             "compensate": self.compensate,
             "model": {"label": predictor.label, "name": predictor.name, "traced": predictor.traced,
@@ -140,10 +128,10 @@ class LoopResult:
             "model_latency_ms": predictor.latency.metrics_ms(),
             "baselines": {b.label: {"name": b.name, "traced": b.traced, **b.score.metrics(),
                                     "latency_ms": b.latency.metrics_ms()} for b in self.baselines},
-            "wall_s": self.wall_s,
-            "steps_per_s": self.steps / self.wall_s if self.wall_s > 0 else math.nan,
-            "cpu_s": self.cpu_s,
-            "steps_per_cpu_s": self.steps / self.cpu_s if self.cpu_s > 0 else math.nan,
+            "wall_s": ep.wall_s,
+            "steps_per_s": ep.steps / ep.wall_s if ep.wall_s > 0 else math.nan,
+            "cpu_s": ep.cpu_s,
+            "steps_per_cpu_s": ep.steps / ep.cpu_s if ep.cpu_s > 0 else math.nan,
         }
         if self.sensor_delay:
             out["delayed_frame_vs_current"] = self.delayed.metrics()
@@ -151,13 +139,6 @@ class LoopResult:
             out["compensated_vs_current"] = self.compensated.metrics()
             out["rollout_latency_ms"] = self.rollout_latency.metrics_ms()
         return out
-
-
-def lap_length_m(env: gym.Env) -> float:
-    """Length of the track's main line if it is closed (a lap), else 0."""
-    track = env.unwrapped.track
-    main = track.line(track.main_line)
-    return main.length_m if main.closed else 0.0
 
 
 class _SensorHistory:
@@ -190,26 +171,21 @@ def drive(
     overlay=None,
     on_step: Callable[[int], None] | None = None,
 ) -> LoopResult:
-    """Reset `env` (seed, options) and the predictors, then run the loop (see the module docstring) as
-    `config` says: `config.steps` steps, or until `config.laps` laps are completed (if > 0) or the env ends
-    the episode.
+    """Reset the predictors and run the one episode loop (`envs.run_episode`, which resets `env` and the policy
+    with `config.seed`) as `config` says: `config.steps` steps, or until `config.laps` laps are completed (if
+    > 0) or the env ends the episode. This adds only the predictors, the delay and the compensation (see the
+    module docstring), on the loop's two hooks.
 
     `baselines`: more predictors scored on the same frames (they do not steer); `logger`: a `viz.LiveLogger`
     for the driving predictor's stream (with a delay, logged as frames arrive, at their own step); `overlay`:
     a `live.gui.GuiOverlay`, drawing the one-step prediction (with compensation, the compensated prediction of
     the current frame); `on_step(k)`: called after every step (benchmarks sample memory with it)."""
     delay, compensate = config.sensor_delay, config.compensate
-    obs, info = env.reset(seed=config.seed, options=config.reset_options)
-    reset = getattr(policy, "reset", None)
-    if callable(reset):
-        reset(config.seed)
     for model in (predictor, *baselines):
         model.reset()
-    dt_s = env.unwrapped.sim_config.control_dt_s
     # Frames k - delay .. k are in use at once (delay + 1 slots), and one slot spare.
     history = _SensorHistory(delay + 2)
-    result = LoopResult(predictor=predictor, baselines=tuple(baselines), sensor_delay=delay, compensate=compensate,
-                        lap_length_m=lap_length_m(env))
+    result = LoopResult(predictor=predictor, baselines=tuple(baselines), sensor_delay=delay, compensate=compensate)
     trace = {keys.IMAGE: [], keys.ACTION: [], keys.POSE: [], keys.TIMESTAMP: []} if config.record else None
     attention = logger is not None and predictor.num_layers > 0
 
@@ -228,82 +204,56 @@ def drive(
         if overlay is not None and not compensate:
             overlay.show(next_pose, predicted)
 
+    def sees(k: int, obs: dict, info: dict) -> dict:
+        """Frame k is captured: keep it; returns what the policy sees (with a delay, frame k - K or the model's
+        compensation of it)."""
+        now = history.slot(k)
+        history.frames[now], history.poses[now], history.times_s[now] = obs["image"], info["pose"], info["sim_time_s"]
+        history.line_sensors[now], history.wheel_velocity[now] = obs["line_sensors"], obs["wheel_velocity"]
+        if not delay:
+            return obs
+        arrived = k - delay  # the frame reaching the policy and the predictors now
+        if arrived >= 0:
+            feed(arrived, history.poses[history.slot(arrived + 1)])  # frame arrived + 1 <= k is captured
+        seen = history.slot(max(arrived, 0))
+        image = history.frames[seen]
+        if arrived >= 0:
+            result.delayed.add(image, history.frames[now])
+            if compensate:
+                t0 = time.perf_counter()
+                since = [history.commands[history.slot(i)] for i in range(arrived + 1, k)]
+                predicted_now = predictor.rollout(since, config.rollout_feed)  # (H, W)
+                result.rollout_latency.add(time.perf_counter() - t0)
+                result.compensated.add(predicted_now, history.frames[now])
+                image = (predicted_now > 0.5).astype(np.uint8)
+                if overlay is not None:  # what steers: the prediction of the floor under the car now
+                    overlay.show(history.poses[now], predicted_now)
+        return {"image": image, "line_sensors": history.line_sensors[seen],
+                "wheel_velocity": history.wheel_velocity[seen]}
+
+    def stepped(k: int, obs: dict, info: dict, action: np.ndarray, next_info: dict) -> None:
+        """u_k was applied; without a delay the predictors step on (i_k, u_k) now."""
+        now = history.slot(k)
+        command = np.asarray(next_info["command"], dtype=np.float32).reshape(2)  # u_k, rad/s
+        history.commands_np[now] = command
+        history.commands[now] = torch.from_numpy(command.reshape(1, 2))  # (1, 2)
+        if trace is not None:
+            trace[keys.IMAGE].append(history.frames[now])
+            trace[keys.ACTION].append(command)
+            trace[keys.POSE].append(history.poses[now])
+            trace[keys.TIMESTAMP].append(history.times_s[now])
+        if delay == 0:
+            feed(k, next_info["pose"])
+        bar.update(1)
+        if on_step is not None:
+            on_step(k)
+
     bar = tqdm(total=config.steps, disable=not config.progress, desc="linetracer-run", unit="step", mininterval=0.5)
-    lost_before = False
-    lap_progress_m = 0.0
-    t_start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        for k in range(config.steps):
-            now = history.slot(k)
-            history.frames[now], history.poses[now], history.times_s[now] = obs["image"], info["pose"], \
-                info["sim_time_s"]
-            history.line_sensors[now], history.wheel_velocity[now] = obs["line_sensors"], obs["wheel_velocity"]
-            if delay:
-                arrived = k - delay  # the frame reaching the policy and the predictors now
-                if arrived >= 0:
-                    # frame arrived + 1 <= k has been captured: its pose is known
-                    feed(arrived, history.poses[history.slot(arrived + 1)])
-                seen = history.slot(max(arrived, 0))
-                image = history.frames[seen]
-                if arrived >= 0:
-                    result.delayed.add(image, history.frames[now])
-                    if compensate:
-                        t0 = time.perf_counter()
-                        since = [history.commands[history.slot(i)] for i in range(arrived + 1, k)]
-                        predicted_now = predictor.rollout(since, config.rollout_feed)  # (H, W)
-                        result.rollout_latency.add(time.perf_counter() - t0)
-                        result.compensated.add(predicted_now, history.frames[now])
-                        image = (predicted_now > 0.5).astype(np.uint8)
-                        if overlay is not None:  # what steers: the prediction of the floor under the car now
-                            overlay.show(history.poses[now], predicted_now)
-                policy_obs = {"image": image, "line_sensors": history.line_sensors[seen],
-                              "wheel_velocity": history.wheel_velocity[seen]}
-            else:
-                policy_obs = obs
-            action = policy(policy_obs)
-            obs, _, terminated, truncated, info = env.step(action)
-            command = np.asarray(info["command"], dtype=np.float32).reshape(2)  # u_k, rad/s
-            history.commands_np[now] = command
-            history.commands[now] = torch.from_numpy(command.reshape(1, 2))  # (1, 2)
-            if trace is not None:
-                trace[keys.IMAGE].append(history.frames[now])
-                trace[keys.ACTION].append(command)
-                trace[keys.POSE].append(history.poses[now])
-                trace[keys.TIMESTAMP].append(history.times_s[now])
-            if delay == 0:
-                feed(k, info["pose"])
-            cross = abs(float(info["cross_track_m"]))
-            result.cross_track_sum_m += cross
-            result.cross_track_sq_sum_m2 += cross * cross
-            if cross > result.cross_track_max_m:
-                result.cross_track_max_m = cross
-            lost = info["line_lost_s"] > 0
-            if lost:
-                result.lost_steps += 1
-                if not lost_before:
-                    result.line_losses += 1
-            lost_before = lost
-            lap_progress_m = float(info["lap_progress_m"])
-            result.laps = int(info["laps"])
-            result.steps = k + 1
-            bar.update(1)
-            if on_step is not None:
-                on_step(k)
-            if config.realtime:
-                wait_s = t_start + (k + 1) * dt_s - time.perf_counter()
-                if wait_s > 0:
-                    time.sleep(wait_s)
-            if terminated or truncated:
-                result.terminated = bool(terminated)
-                break
-            if config.laps and result.laps >= config.laps:
-                break
+        result.episode = run_episode(env, policy, config.steps, seed=config.seed, options=config.reset_options,
+                                     laps=config.laps, realtime=config.realtime, sees=sees, on_step=stepped)
     finally:
         bar.close()
-    result.wall_s = time.perf_counter() - t_start
-    result.cpu_s = time.process_time() - cpu_start
-    result.lap_progress_m = lap_progress_m
-    result.sim_time_s = float(info["sim_time_s"])
     if trace is not None:
         result.trace = {key: np.stack(v) if v else np.zeros((0,)) for key, v in trace.items()}
     return result

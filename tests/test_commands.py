@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from commandline import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, parse, run_command
+from commandline import EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_USAGE, command_line, parse, run_command
 
 ROOT = Path(__file__).resolve().parent.parent
 SCRIPTS = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["scripts"]
@@ -56,7 +56,7 @@ def test_a_usage_error_is_exit_2_and_one_line_naming_the_command(command, tmp_pa
 
 
 def test_run_time_failures_and_ctrl_c(capsys):
-    from robot.cli import SimCommand
+    from envs.drive import SimCommand
 
     def diverge(cfg):
         raise RuntimeError("loss is nan at step 3\n(lower --lr)")
@@ -72,14 +72,14 @@ def test_run_time_failures_and_ctrl_c(capsys):
     assert "usage" in capsys.readouterr().out
 
 
-def test_explore_is_one_flag_and_exploration_its_old_spelling():
+def test_explore_is_one_flag():
     from collect.config import CollectConfig
     from live.config import LiveConfig
-    from robot.cli import SimCommand
+    from envs.drive import SimCommand
 
     assert parse(SimCommand, ["--no-explore"], "sim").explore is False
-    assert parse(SimCommand, ["--no-exploration"], "sim").explore is False
-    assert parse(SimCommand, ["--exploration"], "sim").explore is True
+    with pytest.raises(SystemExit):  # the old spelling is gone
+        parse(SimCommand, ["--no-exploration"], "sim")
     assert parse(LiveConfig, ["--explore"], "run").explore is True
     assert "explore" in {f for f in CollectConfig.__dataclass_fields__}
 
@@ -98,7 +98,7 @@ def test_rerun_is_one_type_in_train_run_and_viz(argv, sink):
     assert parse(TrainConfig, ["--data", "d.zarr", "--out", "o", *argv], "train").rerun == sink
     assert parse(LiveConfig, argv, "run").rerun == sink
     assert parse(ViewConfig, ["d.zarr", *argv], "viz").rerun == sink
-    assert parse_sink(sink) == parse_sink(sink.split())  # the old tuple form still parses
+    assert parse_sink(sink).kind == sink.split()[0]
 
 
 def test_a_bad_rerun_sink_is_refused_while_parsing(capsys):
@@ -109,3 +109,69 @@ def test_a_bad_rerun_sink_is_refused_while_parsing(capsys):
     assert stop.value.code == EXIT_USAGE
     err = capsys.readouterr().err
     assert err.startswith("linetracer-train: error: ") and "--rerun spawn takes no argument" in err
+
+
+@pytest.mark.parametrize("message, argv", [
+    ("unrecognized arguments: --stepz 3 (--help lists the flags)", ["--stepz", "3"]),
+    ("--steps: invalid literal for int() with base 10: 'many'", ["--steps", "many"]),
+    ("--steps must be >= 1, got 0", ["--steps", "0"]),  # SimCommand.__post_init__, reported by tyro's event
+    ("--track needs a value", ["--track"]),
+])
+def test_a_rejected_argument_list_is_the_sentence_tyro_reports_it_with(message, argv, capsys):
+    from envs.drive import SimCommand
+
+    with pytest.raises(SystemExit) as stop:
+        parse(SimCommand, argv, "linetracer-sim")
+    assert stop.value.code == EXIT_USAGE
+    assert capsys.readouterr().err == f"linetracer-sim: error: {message}\n"
+
+
+def test_a_missing_required_flag_is_named(capsys):
+    from train.config import TrainConfig
+
+    with pytest.raises(SystemExit):
+        parse(TrainConfig, ["--out", "o"], "linetracer-train")
+    assert capsys.readouterr().err == "linetracer-train: error: missing --data (--help lists the flags)\n"
+
+
+def _configs(tmp: Path) -> list:
+    """One config of each kind whose command line is printed for a user to run, with fields off their defaults
+    of every kind: bools both ways, tuples, paths, a nested config, a RerunFlag, a positional."""
+    from collect.config import CollectConfig
+    from collect.view import ViewConfig
+    from live.config import LiveConfig
+    from robot import FamilyConfig
+    from train.config import TrainConfig
+    from train.evaluate import EvalConfig
+
+    return [
+        CollectConfig(out=str(tmp / "d.zarr"), variants="base,procedural", episodes=3, workers=0, explore=False,
+                      family=FamilyConfig(width_m=(0.02, 0.03))),
+        TrainConfig(data=str(tmp / "d.zarr"), out=tmp / "run", steps=7, model="lstm", val_variants=("base",),
+                    split="variant", rerun="file x.rrd", progress=False),
+        EvalConfig(checkpoint=tmp / "run", data=str(tmp / "d.zarr"), out=tmp / "e.json",
+                   baselines=(tmp / "a", tmp / "b"), horizon=10),
+        LiveConfig(out=tmp / "live", checkpoint=tmp / "run", track="junction", baselines=(tmp / "a",),
+                   rerun="none", explore=True),
+        ViewConfig(path=str(tmp / "d.zarr"), episode=2, rerun="spawn"),
+    ]
+
+
+def test_a_printed_command_parses_back_into_its_config(tmp_path):
+    import shlex
+
+    for cfg in _configs(tmp_path):
+        line = command_line("linetracer-x", cfg)
+        words = shlex.split(line)
+        assert words[0] == "linetracer-x"
+        assert parse(type(cfg), words[1:], "linetracer-x") == cfg, line
+
+
+def test_a_printed_command_names_only_what_differs_from_the_defaults(tmp_path):
+    from live.config import LiveConfig
+
+    assert command_line("linetracer-run", LiveConfig()) == "linetracer-run"
+    assert (command_line("linetracer-run", LiveConfig(steps=5, progress=False), skip=("progress",))
+            == "linetracer-run --steps 5")
+    assert command_line("linetracer-run", LiveConfig(out=tmp_path / "a b", explore=True)) == (
+        f"linetracer-run --out '{tmp_path}/a b' --explore")

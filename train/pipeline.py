@@ -3,7 +3,8 @@
 
 Each step is the project's own command code (`collect.runner.run`, `train.trainer.run`,
 `train.evaluate`) called in-process, so what a command does here a user can do with `linetracer-collect`,
-`linetracer-train` and `linetracer-eval`; `*_command` gives those command lines. Finished work is kept:
+`linetracer-train` and `linetracer-eval` (`commandline.command_line` prints those command lines from the
+configs). Finished work is kept:
 a dataset with every episode is not recorded again, a run whose checkpoint has reached its steps is not
 trained again, a shorter one resumes.
 """
@@ -42,30 +43,6 @@ def collect_dataset(cfg: CollectConfig) -> tuple[Path, bool]:
     recorded anything)."""
     summary = collect(cfg)
     return Path(cfg.out), summary["recorded_now"]["episodes"] > 0
-
-
-def collect_command(cfg: CollectConfig) -> str:
-    """The `linetracer-collect` command line that records the same dataset."""
-    return (f"linetracer-collect --out {cfg.out} --variants {cfg.variants} --episodes {cfg.episodes} "
-            f"--steps {cfg.steps} --seed {cfg.seed} --workers {cfg.workers}")
-
-
-def train_command(cfg: TrainConfig) -> str:
-    """The `linetracer-train` command line of `cfg`: its fields that differ from the defaults, in order."""
-    defaults = {f.name: f.default for f in dataclasses.fields(TrainConfig) if f.default is not dataclasses.MISSING}
-    skip = {"resume", "progress", "threads"}  # how this call ran, not what it computes
-    args = [f"--data {cfg.data}", f"--out {cfg.out}"]
-    for f in dataclasses.fields(cfg):
-        value = getattr(cfg, f.name)
-        if f.name in skip or f.name in ("data", "out") or value == defaults.get(f.name):
-            continue
-        if isinstance(value, bool):
-            args.append(f"--{'' if value else 'no-'}{f.name.replace('_', '-')}")
-        elif isinstance(value, tuple):
-            args.append(f"--{f.name.replace('_', '-')} " + " ".join(map(str, value)))
-        else:
-            args.append(f"--{f.name.replace('_', '-')} {value}")
-    return "linetracer-train " + " ".join(args)
 
 
 def is_trained(cfg: TrainConfig) -> bool:

@@ -211,7 +211,7 @@ def test_random_episodes_get_their_own_tracks(reference):
     (["--variants", "base,base"], "lists a variant twice"),
     (["--append", "--overwrite"], "exclude each other"),
     (["--steps", "many"], "--steps"),
-    (["--bogus"], "Unrecognized options: --bogus"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
 ])
 def test_bad_flags_are_one_line_errors(tmp_path, capsys, args, expected):
     assert collect_main(["--out", str(tmp_path / "x"), *args]) == 2

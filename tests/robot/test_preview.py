@@ -49,7 +49,7 @@ def test_bad_family_value_is_one_line_and_exit_2(capsys):
     assert capsys.readouterr().err.startswith("linetracer-track: error: FamilyConfig.concave_probability must be")
     # A flag tyro itself refuses: tyro's message, as one line, and exit status 2.
     assert main(["--no-such-flag"]) == 2
-    assert capsys.readouterr().err == "linetracer-track: error: Unrecognized options: --no-such-flag\n"
+    assert capsys.readouterr().err == "linetracer-track: error: unrecognized arguments: --no-such-flag (--help lists the flags)\n"
 
 
 def test_the_command_prints_a_bad_family_value_as_one_line():
