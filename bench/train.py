@@ -24,7 +24,7 @@ from pathlib import Path
 from collect.config import CollectConfig
 from collect.runner import run as collect
 from train.config import TrainConfig
-from train.rerun_log import TrainingLogger
+from viz.training_view import TrainingView
 from train.evaluate import EvalConfig
 from train.evaluate import run as evaluate
 from train.threads import resolve_threads
@@ -66,11 +66,14 @@ def busy_rows(data: Path, tmp: Path, steps: int, repeats: int) -> list[tuple[str
 
 @contextmanager
 def _timed_logging():
-    """Accumulate the wall time spent inside TrainingLogger's calls (opening the sink included) in [0]."""
+    """Accumulate the wall time spent logging to Rerun (the training logger's calls, opening the sink and
+    stepping the logged sequence through the model included) in [0]."""
+    import train.trainer as trainer
+
     spent = [0.0]
-    names = ("log_train", "log_validation", "log_sequence", "close")
-    originals = {name: getattr(TrainingLogger, name) for name in names}
-    original_open = TrainingLogger.open.__func__
+    names = ("log_train_loss", "log_validation_loss", "log_activity", "log_validation_sequence", "close")
+    originals = {name: getattr(TrainingView, name) for name in names}
+    functions = {name: getattr(trainer, name) for name in ("open_view", "log_sequence")}
 
     def timed(fn):
         def wrapper(*args, **kwargs):
@@ -82,14 +85,16 @@ def _timed_logging():
         return wrapper
 
     for name, fn in originals.items():
-        setattr(TrainingLogger, name, timed(fn))
-    TrainingLogger.open = classmethod(timed(original_open))
+        setattr(TrainingView, name, timed(fn))
+    for name, fn in functions.items():
+        setattr(trainer, name, timed(fn))
     try:
         yield spent
     finally:
         for name, fn in originals.items():
-            setattr(TrainingLogger, name, fn)
-        TrainingLogger.open = classmethod(original_open)
+            setattr(TrainingView, name, fn)
+        for name, fn in functions.items():
+            setattr(trainer, name, fn)
 
 
 def main(argv: list[str] | None = None) -> int:

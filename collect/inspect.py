@@ -1,7 +1,14 @@
-"""What a dataset holds, and `linetracer-inspect PATH [--json]`, the command that prints it (as
+"""What a dataset holds, and `linetracer-inspect PATH [--json] [--verify]`, the command that prints it (as
 `linetracer-collect` does at the end): per variant, episodes, frames, laps completed, line losses, and
 the ranges of what its tracks draw (line width, dashes, tightest turn, forks, crossings), as a dict
-(`summarize`) and as text (`format_summary`)."""
+(`summarize`) and as text (`format_summary`).
+
+`--verify` (`verify`) first reads every chunk of every array up to the commit, one chunk at a time, and
+checks what the layout says the values must be: frames and line sensors 0 or 1, finite numbers, episode
+and frame indices that agree with meta/episode_ends, times that start at 0 and rise, labels inside their
+vocabularies. A chunk that does not decode, or values that break a rule, name the episodes they belong to;
+any is a `DatasetError` (exit 2). Without it, a chunk that decodes to wrong values is found only when
+training reads them."""
 
 from __future__ import annotations
 
@@ -14,6 +21,7 @@ import numpy as np
 import tyro
 
 from collect import keys
+from collect.keys import DatasetError
 from commandline import run_command
 
 if TYPE_CHECKING:  # the command imports the reader (and zarr) only once its flags parse
@@ -124,6 +132,107 @@ def _format_track_facts(summary: dict) -> list[str]:
             *lines[1:], ""]
 
 
+# --- verifying every chunk ------------------------------------------------------------------------
+# Per data key, what its values must be: "binary" (0 or 1), "finite", or a vocabulary whose indices it holds
+# (with the lowest index allowed).
+_DATA_RULES = {
+    keys.IMAGE: "binary", keys.LINE_SENSORS: "binary", keys.WHEEL_VELOCITY: "finite", keys.POSE: "finite",
+    keys.ACTION: "finite", keys.TIMESTAMP: "finite", keys.LABEL_CROSS_TRACK: "finite",
+    keys.LABEL_LINE: (keys.VOCAB_LINE, 0), keys.LABEL_JUNCTION: (keys.VOCAB_JUNCTION, keys.NO_JUNCTION),
+    keys.LABEL_BRANCH_CHOICE: (keys.VOCAB_BRANCH, 0),
+}
+_META_VOCABS = {keys.VARIANT: keys.VOCAB_VARIANT, keys.TRACK: keys.VOCAB_TRACK}
+
+
+def verify(path) -> dict:
+    """Read every committed chunk of the store at `path` and check its values (module docstring); returns
+    {"arrays", "chunks", "frames", "episodes"} read. A `DatasetError` names the corrupt episodes and why."""
+    from collect.store import as_location, check_episode_ends, open_arrays, open_group
+
+    path = as_location(path)
+    _, attrs = open_group(path, mode="r")
+    commit, vocab = attrs["commit"], attrs["vocab"]
+    arrays = open_arrays(path, _, commit)
+    n, e = commit["num_frames"], commit["num_episodes"]
+    problems: dict[str, list[str]] = {}  # why -> the episodes it hit, as text
+    bad = np.zeros(e, dtype=bool)
+    meta = {}
+    for name, arr in arrays.items():
+        if name.startswith(keys.META_GROUP + "/"):
+            try:
+                meta[name.split("/", 1)[1]] = np.asarray(arr[:e])
+            except Exception as err:  # zarr raises many kinds for a chunk that does not decode
+                raise DatasetError(f"{path}: corrupt store, cannot read {name} ({type(err).__name__}: "
+                                   f"{' '.join(str(err).split())[:200]})") from None
+    ends = meta[keys.EPISODE_ENDS]
+    check_episode_ends(path, ends, n)
+    starts = np.concatenate([[0], ends[:-1]]).astype(np.int64)
+    episode_of = np.repeat(np.arange(e), np.diff(ends, prepend=0))  # (N,) the episode of every frame
+    frame_of = np.arange(n) - starts[episode_of]  # (N,) k within its episode
+    for key, index in _META_VOCABS.items():
+        wrong = (meta[key] < 0) | (meta[key] >= len(vocab[index]))
+        _flag(problems, bad, wrong, f"meta/{key} outside its vocabulary")
+    chunks = 0
+    for name, arr in arrays.items():
+        group, key = name.split("/", 1)
+        if group != keys.DATA_GROUP:
+            continue
+        size = arr.chunks[0]
+        for lo in range(0, n, size):
+            hi = min(lo + size, n)
+            chunks += 1
+            hit = np.zeros(e, dtype=bool)
+            try:
+                values = np.asarray(arr[lo:hi])
+            except Exception as err:
+                hit[np.unique(episode_of[lo:hi])] = True
+                _flag(problems, bad, hit, f"{name} chunk {lo // size} unreadable ({type(err).__name__})")
+                continue
+            wrong = _broken(key, values, lo, episode_of, frame_of, vocab)
+            if wrong.any():
+                hit[np.unique(episode_of[lo:hi][wrong])] = True
+                _flag(problems, bad, hit, f"{name} holds values the layout forbids")
+    if bad.any():
+        episodes = np.flatnonzero(bad).tolist()
+        shown = ", ".join(map(str, episodes[:20])) + (f" and {len(episodes) - 20} more" if len(episodes) > 20 else "")
+        reasons = "; ".join(f"{why}: episodes {', '.join(hits[:5])}{' ...' if len(hits) > 5 else ''}"
+                            for why, hits in problems.items())
+        raise DatasetError(f"{path}: {len(episodes)} corrupt episode(s): {shown} ({reasons})")
+    return {"arrays": len(arrays), "chunks": chunks, "frames": n, "episodes": e}
+
+
+def _broken(key: str, values: np.ndarray, lo: int, episode_of: np.ndarray, frame_of: np.ndarray,
+            vocab: dict) -> np.ndarray:
+    """(n,) which frames of one chunk of data/`key` (frames lo .. lo + n) break the layout's rules."""
+    n = len(values)
+    flat = values.reshape(n, -1)
+    rule = _DATA_RULES.get(key)
+    if rule == "binary":
+        return ((flat != 0) & (flat != 1)).any(axis=1)
+    if rule == "finite":
+        wrong = ~np.isfinite(flat).all(axis=1)
+        if key == keys.TIMESTAMP:  # 0 at an episode's first frame, rising after it
+            first = frame_of[lo:lo + n] == 0
+            wrong |= first & (values != 0)
+            previous = np.concatenate([[np.nan], values[:-1]])
+            wrong[1:] |= ~first[1:] & ~(values[1:] > previous[1:])
+        return wrong
+    if isinstance(rule, tuple):
+        names, lowest = rule
+        return (values < lowest) | (values >= len(vocab[names]))
+    if key == keys.EPISODE_INDEX:
+        return values != episode_of[lo:lo + n]
+    if key == keys.FRAME_INDEX:
+        return values != frame_of[lo:lo + n]
+    return np.zeros(n, dtype=bool)  # booleans: any value is one
+
+
+def _flag(problems: dict, bad: np.ndarray, hit: np.ndarray, why: str) -> None:
+    if hit.any():
+        bad |= hit
+        problems.setdefault(why, []).extend(str(i) for i in np.flatnonzero(hit).tolist())
+
+
 # --- the command -----------------------------------------------------------------------------------
 PROG = "linetracer-inspect"
 
@@ -136,6 +245,8 @@ class InspectConfig:
     """The dataset directory (a zarr v3 store written by linetracer-collect), or its URL (s3://...)."""
     json: bool = False
     """Print the summary as JSON (for scripts) instead of a table."""
+    verify: bool = False
+    """First read every chunk and check its values; corrupt episodes are named and the exit status is 2."""
 
     def __post_init__(self) -> None:
         if not str(self.path).strip():
@@ -145,7 +256,11 @@ class InspectConfig:
 def run(cfg: InspectConfig) -> dict:
     from collect.dataset import open_dataset
 
-    return summarize(open_dataset(cfg.path))
+    checked = verify(cfg.path) if cfg.verify else None
+    summary = summarize(open_dataset(cfg.path))
+    if checked is not None:
+        summary["verified"] = checked
+    return summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -155,6 +270,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _print_summary(cfg: InspectConfig) -> None:
     summary = run(cfg)
     print(json.dumps(summary, indent=2) if cfg.json else format_summary(summary))
+    if "verified" in summary and not cfg.json:
+        v = summary["verified"]
+        print(f"verified: {v['chunks']} chunks of {v['frames']} frames in {v['episodes']} episodes read, "
+              "every value as the layout says")
 
 
 if __name__ == "__main__":

@@ -171,8 +171,10 @@ def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, b
                 batch.append(pending.popleft().result())
             yield batch  # a failed episode behind these raises next round, after they are committed
     finally:
-        for future in pending:
-            future.cancel()
+        # The futures still pending are cancelled by the pool's own thread (shutdown's cancel_futures; the
+        # shared pool's in `_record`), never here: one cancelled from this thread stays among the pool's work
+        # items, and when Ctrl-C ends the workers, the pool marks every item failed, and fails itself
+        # (InvalidStateError) on the cancelled one, with a traceback.
         if own:
             # Not waiting: the workers exit (closing their physics clients) while the writer commits.
             pool.shutdown(wait=False, cancel_futures=True)

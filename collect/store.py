@@ -373,7 +373,10 @@ def create_store(path: str | Path, attrs: dict) -> None:
     if is_url(path):
         _create_at_url(path, full)
         return
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:  # a file where a folder must be, no permission: a bad --out, not a failure
+        raise DatasetError(f"{path}: cannot create the dataset there ({err.strerror or err}: {err.filename})") from None
     for tag in ("creating", "trash"):  # left by a kill while creating or overwriting
         for stale in path.parent.glob(f".{path.name}.{tag}-*"):
             shutil.rmtree(stale, ignore_errors=True)

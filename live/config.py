@@ -7,7 +7,7 @@ import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from live.loop import ROLLOUT_FEEDS
+from train.scoring import ROLLOUT_FEEDS
 from robot.tracks import check_track_spec
 from commandline import RerunFlag
 

@@ -37,9 +37,8 @@ from tqdm import tqdm
 
 from collect import keys
 from envs import Episode, run_episode
-from live.online import LatencyHistogram, OnlineModel, PairScore
-
-ROLLOUT_FEEDS = ("soft", "binary")
+from live.online import LatencyHistogram, OnlineModel
+from train.scoring import ROLLOUT_FEEDS, FrameErrors
 
 
 @dataclass(frozen=True)
@@ -90,9 +89,9 @@ class LoopResult:
     sensor_delay: int = 0
     compensate: bool = False
     rollout_latency: LatencyHistogram = field(default_factory=LatencyHistogram)
-    compensated: PairScore = field(default_factory=PairScore)
+    compensated: FrameErrors = field(default_factory=FrameErrors)
     """The policy's input (the compensated prediction) against the frame the camera sees at the same step."""
-    delayed: PairScore = field(default_factory=PairScore)
+    delayed: FrameErrors = field(default_factory=FrameErrors)
     """The delayed frame against the frame the camera sees at the same step (what the delay costs in pixels)."""
     trace: dict[str, np.ndarray] | None = None
 
@@ -218,13 +217,13 @@ def drive(
         seen = history.slot(max(arrived, 0))
         image = history.frames[seen]
         if arrived >= 0:
-            result.delayed.add(image, history.frames[now])
+            result.delayed.add(image[None], history.frames[now][None])
             if compensate:
                 t0 = time.perf_counter()
                 since = [history.commands[history.slot(i)] for i in range(arrived + 1, k)]
                 predicted_now = predictor.rollout(since, config.rollout_feed)  # (H, W)
                 result.rollout_latency.add(time.perf_counter() - t0)
-                result.compensated.add(predicted_now, history.frames[now])
+                result.compensated.add(predicted_now[None], history.frames[now][None])
                 image = (predicted_now > 0.5).astype(np.uint8)
                 if overlay is not None:  # what steers: the prediction of the floor under the car now
                     overlay.show(history.poses[now], predicted_now)

@@ -1,6 +1,7 @@
 """A predictor in the control loop: `OnlineModel` wraps `model.step` for numpy frames and commands (optionally
-traced with TorchScript), `FrameScore` scores predictions as their frames arrive, `LatencyHistogram` keeps
-per-step latencies in constant memory.
+traced with TorchScript), `FrameScore` scores predictions as their frames arrive (with the scorer and the
+open-loop rollout of `linetracer-eval`, train/scoring.py), `LatencyHistogram` keeps per-step latencies in
+constant memory.
 
 Time alignment (`model.interface`): `step(i_k, u_k)` scores the stored prediction of frame k and returns
 the prediction of frame k + 1, so the prediction made at step k is scored at step k + 1 against i_{k+1},
@@ -18,6 +19,8 @@ import numpy as np
 import torch
 
 from model.interface import StateSpec, flatten_state, unflatten_state
+from train.internals import has_layers, layer_shape
+from train.scoring import FrameErrors, rollout
 
 log = logging.getLogger(__name__)
 
@@ -60,13 +63,9 @@ class OnlineModel:
         self.score = FrameScore()
         self.latency = LatencyHistogram()
         with torch.no_grad():
-            probe = model.init_state(1)
-            _, _, internals = model.step(torch.zeros(1, 1, *self.image_shape), torch.zeros(1, 2), probe,
-                                         return_internals=True)
-        self.num_layers = len(internals.attention) if internals is not None else 0
-        self.num_units = int(internals.attention[0].shape[-1]) if self.num_layers else 0
-        self.has_representations = internals is not None and len(internals.unit_outputs) > 0
-        self._spec = flatten_state(probe)[1]
+            self._spec = flatten_state(model.init_state(1))[1]
+        self.num_layers, self.num_units = layer_shape(model)
+        self.has_representations = has_layers(model)
         self._plain = self._with_attention = None
         self.traced = False
         if jit and any(True for _ in model.parameters()):
@@ -168,24 +167,25 @@ class OnlineModel:
         """Open loop from the current state: feed the stored prediction back as the frame with each of
         `commands` (1, 2) in turn; returns the prediction after the last one (the stored one if there are
         none). The state and the stored prediction are left as they were."""
-        prediction, leaves = self.prediction_tensor, self._leaves
+        prediction = self.prediction_tensor
         if prediction is None:
             raise RuntimeError("OnlineModel.rollout: no frame has been fed yet")
-        for command in commands:
-            fed = prediction if feed == "soft" else (prediction > 0.5).to(prediction.dtype)
-            if self._plain is not None:
-                out = self._plain(fed, command, *leaves)
-                prediction, leaves = out[0], list(out[1:])
-            else:
-                state = unflatten_state(leaves, self._spec)
-                prediction, state, _ = self.model.step(fed, command, state)
-                leaves = flatten_state(state)[0]
+        for prediction in rollout(self._step_leaves, prediction, self._leaves, commands, feed):
+            pass
         return prediction.numpy().reshape(self.image_shape)
+
+    def _step_leaves(self, frame: torch.Tensor, command: torch.Tensor, leaves: list) -> tuple[torch.Tensor, list]:
+        """One step on the flat state (`train.scoring.rollout`'s step): traced where it could be."""
+        if self._plain is not None:
+            out = self._plain(frame, command, *leaves)
+            return out[0], list(out[1:])
+        prediction, state, _ = self.model.step(frame, command, unflatten_state(leaves, self._spec))
+        return prediction, flatten_state(state)[0]
 
 
 class FrameScore:
-    """Squared-error sums of predictions scored as their frames arrive: soft (probabilities), binarised at
-    0.5, and copy-last-frame's (the previous frame as the guess) on the same frames.
+    """Predictions scored as their frames arrive (`train.scoring.FrameErrors`, as `linetracer-eval` scores):
+    the model's, and copy-last-frame's (the previous frame as the guess) on the same frames.
 
     `add` only copies into a block of `BLOCK` rows; each full block is scored in one vectorised pass (a
     dozen numpy calls per step would cost more than the copies)."""
@@ -193,11 +193,8 @@ class FrameScore:
     BLOCK = 256
 
     def __init__(self) -> None:
-        self.frames = 0
-        self.pixels = 0
-        self.soft_sq = 0.0
-        self.binary_sq = 0
-        self.copy_last_sq = 0
+        self.model = FrameErrors()
+        self.copy_last = FrameErrors()
         self._n = 0
         self._predictions = self._targets = self._previous = None
 
@@ -222,48 +219,16 @@ class FrameScore:
         n = self._n
         if not n:
             return
-        predictions, targets = self._predictions[:n], self._targets[:n]  # (n, H, W)
-        diff = predictions - targets
-        # Per frame in float32 as `linetracer-eval` sums, then accumulated in float64.
-        self.soft_sq += float(np.einsum("nhw,nhw->n", diff, diff).astype(np.float64).sum())
-        # Both binary: the squared error is the number of pixels that differ.
-        self.binary_sq += int(np.count_nonzero((predictions > 0.5) != targets))
-        self.copy_last_sq += int(np.count_nonzero(self._previous[:n] != targets))
-        self.frames += n
-        self.pixels += targets[0].size * n
+        targets = self._targets[:n]  # (n, H, W)
+        self.model.add(self._predictions[:n], targets)
+        self.copy_last.add(self._previous[:n], targets)
         self._n = 0
 
     def metrics(self) -> dict:
         self._score_block()
-        n = self.pixels
-        mse = (lambda v: v / n) if n else (lambda v: math.nan)
-        return {"scored_frames": self.frames, "mse_soft": mse(self.soft_sq), "mse_binary": mse(self.binary_sq),
-                "copy_last_mse": mse(self.copy_last_sq)}
-
-
-class PairScore:
-    """Squared-error sums of one image stream against another (the compensated prediction, or the delayed
-    frame itself, against the frame the camera sees now)."""
-
-    def __init__(self) -> None:
-        self.frames = 0
-        self.pixels = 0
-        self.soft_sq = 0.0
-        self.binary_sq = 0
-
-    def add(self, guess: np.ndarray, frame: np.ndarray) -> None:
-        """`guess` (H, W) probabilities or {0, 1} (any dtype) of `frame` (H, W) {0, 1}."""
-        guess = np.asarray(guess, dtype=np.float32)
-        diff = guess - frame
-        self.soft_sq += float((diff * diff).sum())
-        self.binary_sq += int(np.count_nonzero((guess > 0.5) != frame))
-        self.frames += 1
-        self.pixels += frame.size
-
-    def metrics(self) -> dict:
-        n = self.pixels
-        return {"frames": self.frames, "mse_soft": self.soft_sq / n if n else math.nan,
-                "mse_binary": self.binary_sq / n if n else math.nan}
+        soft, binary = self.model.mse()
+        return {"scored_frames": self.model.frames, "mse_soft": soft, "mse_binary": binary,
+                "copy_last_mse": self.copy_last.mse()[0]}
 
 
 class LatencyHistogram:

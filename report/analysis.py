@@ -2,20 +2,20 @@
 
 The model is a pure predictor (it never steers), so running it over a recorded episode step by step is
 what it would compute online on the same drive. `trace` keeps, for every step k, the internals of
-`model.step(i_k, a_k)` (the state at k + 1, see model/interface.py StepInternals).
+`model.step(i_k, a_k)` (the state at k + 1, see model/interface.py StepInternals), in the one shape of
+model internals, `train.internals.SequenceInternals`.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from collect import keys
-from train.internals import step_internals_batch
+from train.internals import SequenceInternals, step_internals_batch
 from train.trainer import frames_to_tensor
 
 # Turning classes of claim 5, from the wheel command: (right - left) / mean speed.
@@ -24,37 +24,17 @@ TURN_THRESHOLD = 0.15
 """|omega_r - omega_l| / mean(omega) above this is a turn; the line follower's straights stay below it."""
 
 
-@dataclass
-class Trace:
-    """One model over one episode, (T, ...) numpy arrays, layer lists bottom first."""
-
-    mixed: list[np.ndarray]
-    """R_l (T, C_l, h, w), Eq 10."""
-    units: list[np.ndarray]
-    """R^d_l (T, N, C_l, h, w), Eq 9."""
-    unit_images: list[np.ndarray]
-    """(T, N, C_target_l, h, w): the image each unit alone generates (Eq 7)."""
-    attention: np.ndarray
-    """(T, L, N), Eq 5."""
-    predictions: np.ndarray
-    """(T, H, W): the prediction of frame k + 1 made at step k."""
-
-
-def trace(model: torch.nn.Module, episode: dict[str, np.ndarray], steps: int | None = None) -> Trace:
+def trace(model: torch.nn.Module, episode: dict[str, np.ndarray], steps: int | None = None) -> SequenceInternals:
     return trace_batch(model, [episode], steps)[0]
 
 
-def trace_batch(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], steps: int | None = None) -> list[Trace]:
+def trace_batch(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]],
+                steps: int | None = None) -> list[SequenceInternals]:
     """`trace` of several episodes stepped as one batch (each from the zero state; a shorter episode is
     padded with its last frame and cut back to its own length: the model is causal)."""
     lengths = [len(ep[keys.IMAGE]) if steps is None else min(steps, len(ep[keys.IMAGE])) for ep in episodes]
     frames, actions = batch_inputs(episodes, max(lengths))
-    out = []
-    for stepped, n in zip(step_internals_batch(model, frames, actions), lengths):
-        out.append(Trace([m[:n] for m in stepped.mixed], [u[:n] for u in stepped.unit_outputs],
-                         [i[:n] for i in stepped.unit_images], np.stack(stepped.attention, axis=1)[:n],
-                         stepped.predictions[:n, 0]))  # attention (T, L, N)
-    return out
+    return [stepped.cut(n) for stepped, n in zip(step_internals_batch(model, frames, actions), lengths)]
 
 
 def batch_inputs(episodes: list[dict[str, np.ndarray]], length: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -102,7 +82,7 @@ def relative_change(series: np.ndarray) -> float:
     return float(np.abs(np.diff(flat, axis=0)).sum(1).mean() / size)
 
 
-def layer_changes(tr: Trace) -> list[float]:
+def layer_changes(tr: SequenceInternals) -> list[float]:
     """Claim 2: the relative step-to-step change of each layer's R_l, bottom first."""
     return [relative_change(m) for m in tr.mixed]
 

@@ -69,14 +69,14 @@ def action_modulation(ctx: Context) -> Claim:
         untrained = analysis.trace_batch(_untrained(ctx, name, s), [ctx.dataset.episode(e) for e in episodes],
                                          ctx.cfg.budget.analysis_steps)
         attention, classes, shuffled, branch, untrained_attention = [], [], [], [], []
-        turns = [analysis.turn_classes(ctx.dataset.episode(e)[keys.ACTION][:len(tr.attention)])
+        turns = [analysis.turn_classes(ctx.dataset.episode(e)[keys.ACTION][:len(tr.attention_stacked)])
                  for e, tr in zip(episodes, traces)]
         for i, (e, tr, ut) in enumerate(zip(episodes, traces, untrained)):
             ep = ctx.dataset.episode(e)
-            n = len(tr.attention)
+            n = len(tr.attention_stacked)
             other = turns[(i + 1) % len(turns)]  # another drive's turns, cut or padded to this one
-            attention.append(tr.attention)
-            untrained_attention.append(ut.attention)
+            attention.append(tr.attention_stacked)
+            untrained_attention.append(ut.attention_stacked)
             classes.append(turns[i])
             shuffled.append(analysis.pad_rows(other, n))
             fork = ep[keys.LABEL_AT_FORK][:n]
@@ -155,9 +155,9 @@ def gap_verdict(rows: list[dict]) -> tuple[str, str, list[int]]:
 def _attention_plot(ctx: Context, name: str) -> str:
     track, e = ctx.example_episode(name, "junction")
     tr = ctx.trace(name, e)
-    n = min(len(tr.attention), 500)
+    n = min(len(tr.attention_stacked), 500)
     actions = ctx.dataset.episode(e)[keys.ACTION][:n]
-    png = figures.attention_timeline(ctx.figure_dir, "attention.png", np.arange(n) * DT_S, tr.attention[:n], actions,
+    png = figures.attention_timeline(ctx.figure_dir, "attention.png", np.arange(n) * DT_S, tr.attention_stacked[:n], actions,
                                      f"{name}, episode {e} ({track}): attention over the units (Eq 5) and the "
                                      "wheel commands")
     return f"![attention weights and wheel commands](figures/{png})\n"

@@ -76,11 +76,11 @@ def _strip(ctx: Context) -> str:
     track, episode = ctx.example_episode(name, "junction")
     ep = ctx.dataset.episode(episode)
     tr = ctx.trace(name, episode)
-    at_fork = np.flatnonzero(ep[keys.LABEL_AT_FORK][:len(tr.predictions)])
+    at_fork = np.flatnonzero(ep[keys.LABEL_AT_FORK][:len(tr.predicted_frames)])
     start = max(int(at_fork[0]) - 20, 0) if len(at_fork) else 0
-    ks = [k for k in range(start, start + 120, 10) if k + 1 < len(tr.predictions)] or [0]
+    ks = [k for k in range(start, start + 120, 10) if k + 1 < len(tr.predicted_frames)] or [0]
     actual = ep[keys.IMAGE][[k + 1 for k in ks]].astype(float)  # frame k + 1, which step k predicts
-    predicted = tr.predictions[ks]
+    predicted = tr.predicted_frames[ks]
     png = figures.image_strip(ctx.figure_dir, "prediction_strip.png",
                               [("actual", actual), ("predicted", predicted), ("|error|", np.abs(actual - predicted))],
                               [(k + 1) * DT_S for k in ks],
@@ -106,7 +106,7 @@ def scenario_coding(ctx: Context, warmup: int = 50, every: int = 5) -> Claim:
             feats: dict[str, list] = {"frame": [], "bottom": [], "top": []}
             labels = []
             for e, tr in zip(episodes, ctx.traces(name, episodes)):
-                ks = np.arange(min(warmup, len(tr.predictions) // 2), len(tr.predictions), every)
+                ks = np.arange(min(warmup, len(tr.predicted_frames) // 2), len(tr.predicted_frames), every)
                 feats["frame"].append(ctx.dataset.episode(e)[keys.IMAGE][ks].reshape(len(ks), -1).astype(np.float32))
                 feats["bottom"].append(tr.mixed[0][ks].reshape(len(ks), -1))
                 feats["top"].append(tr.mixed[-1][ks].reshape(len(ks), -1))

@@ -17,6 +17,7 @@ import torch
 
 from collect.dataset import Dataset
 from report import analysis
+from train.internals import SequenceInternals
 from report.config import ReportConfig
 from train.evaluate import load_model
 
@@ -74,10 +75,10 @@ class Context:
     def train_episodes(self, name: str) -> list[int]:
         return [int(e) for e in self.model(name)[1]["split"]["train"]]
 
-    def trace(self, name: str, episode: int) -> analysis.Trace:
+    def trace(self, name: str, episode: int) -> SequenceInternals:
         return self.traces(name, [episode])[0]
 
-    def traces(self, name: str, episodes: list[int]) -> list[analysis.Trace]:
+    def traces(self, name: str, episodes: list[int]) -> list[SequenceInternals]:
         """The run's traces of `episodes` over the budget's analysis steps; the missing ones are stepped
         TRACE_BATCH at a time."""
         missing = [e for e in episodes if (name, e) not in self._traces]

@@ -142,7 +142,7 @@ def _unit_images(ctx: Context, name: str) -> str:
     """The image the first GU of each layer generates along a drive (Figures 5-7)."""
     track, episode = ctx.example_episode(name, "base")
     tr = ctx.trace(name, episode)
-    ks = list(range(0, len(tr.predictions), max(len(tr.predictions) // 12, 1)))[:12]
+    ks = list(range(0, len(tr.predicted_frames), max(len(tr.predicted_frames) // 12, 1)))[:12]
     frames = ctx.dataset.episode(episode)[keys.IMAGE][ks].astype(float)
     rows = [("frame", frames)]
     for l, images in enumerate(tr.unit_images):

@@ -68,14 +68,15 @@ def project_modules_run(source: str, filename: str = "<source>") -> list[tuple[i
 def violations(package: str, source: str, where: str) -> list[str]:
     """One line per import of `source` (a module of `package`) that crosses the layering, and per project
     module it runs in a subprocess."""
-    allowed = ALLOWED[package] | ANYONE_MAY_IMPORT
+    allowed = ALLOWED[package]
     problems = [f"{where}:{line}: {package}/ runs {module} in a subprocess (call the code: an import the "
                 "layering can see)" for line, module in project_modules_run(source, where)]
     for line, name in imported_roots(source, where):
         at = f"{where}:{line}"
-        if package == "commandline" and name not in sys.stdlib_module_names and name not in COMMANDLINE_MAY_IMPORT:
+        if (package == "commandline" and name != package and name not in sys.stdlib_module_names
+                and name not in COMMANDLINE_MAY_IMPORT):
             problems.append(f"{at}: commandline/ imports {name} (only tyro and the standard library)")
-        if name in ALLOWED and name != package and name not in allowed:
+        if name in ALLOWED and name != package and name not in allowed | ANYONE_MAY_IMPORT:
             problems.append(f"{at}: {package}/ imports {name}/ (allowed: {', '.join(sorted(allowed)) or 'none'})")
         if name == "torch" and package not in TORCH_OK:
             problems.append(f"{at}: {package}/ imports torch (only {', '.join(sorted(TORCH_OK))} may)")

@@ -13,15 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from model import MTAFAPredNet
-
 # A channel whose temporal range stays below this everywhere counts as constant.
 CONSTANT_RANGE = 1e-6
-
-
-def has_layers(model: torch.nn.Module) -> bool:
-    """Whether the model exposes R_l and X_l in its internals (the PredNet family)."""
-    return isinstance(model, MTAFAPredNet)
 
 
 @torch.no_grad()

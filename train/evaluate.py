@@ -21,8 +21,10 @@ from collect import keys, open_dataset
 from collect.dataset import Dataset
 from commandline import run_command
 from model import ModelConfig, build_model
-from train.activity import has_layers, layer_activity
+from train.activity import layer_activity
+from train.internals import has_layers
 from train.checkpoint import load_checkpoint
+from train.scoring import ROLLOUT_FEEDS, FrameErrors, model_step, rollout
 from train.threads import resolve_threads
 from train.trainer import frames_to_tensor, validation_set
 
@@ -69,27 +71,6 @@ class EvalConfig:
             raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
 
 
-@dataclass
-class _Sums:
-    """Running sums of squared error and counts, soft and binarised."""
-
-    sq: np.ndarray  # (2,) soft, binary
-    n: int = 0
-
-    @classmethod
-    def zero(cls) -> _Sums:
-        return cls(np.zeros(2))
-
-    def add(self, soft_sq: np.ndarray, binary_sq: np.ndarray, mask: np.ndarray | None = None) -> None:
-        if mask is not None:
-            soft_sq, binary_sq = soft_sq[mask], binary_sq[mask]
-        self.sq += (float(soft_sq.sum()), float(binary_sq.sum()))
-        self.n += int(soft_sq.size)
-
-    def mse(self) -> tuple[float, float]:
-        return (float(self.sq[0] / self.n), float(self.sq[1] / self.n)) if self.n else (float("nan"),) * 2
-
-
 def load_model(path: Path) -> tuple[torch.nn.Module, dict]:
     """A model from a checkpoint, in eval mode, with the checkpoint payload."""
     ckpt = load_checkpoint(path)
@@ -105,24 +86,24 @@ def rollout_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
     """Squared-error sums per horizon (soft, binary feedback) over rollouts of one episode.
 
     frames (T, 1, H, W), actions (T, A). At start k the model has seen frames 0..k-1 and predicts frame
-    k (horizon 1); each further step feeds its own prediction back as the frame, with the true action.
+    k (horizon 1); each further step feeds its own prediction back as the frame, with the true action
+    (`train.scoring.rollout`).
     """
     steps = frames.shape[0]
-    sums = np.zeros((2, horizon))
+    sums = np.zeros((len(ROLLOUT_FEEDS), horizon))
     starts = 0
+    step = model_step(model)
     state = model.init_state(1)
-    prediction = state_prediction = None
+    state_prediction = None
     for k in range(steps):
         if k >= 1 and k % every == 0 and k + horizon <= steps:
             starts += 1
-            for mode in (0, 1):
-                s, p = state, state_prediction
-                for h in range(horizon):
+            for mode, feed in enumerate(ROLLOUT_FEEDS):
+                sums[mode, 0] += float(((state_prediction[0] - frames[k]) ** 2).sum())
+                ahead = rollout(step, state_prediction, state, [actions[k + h][None] for h in range(horizon - 1)], feed)
+                for h, p in enumerate(ahead, start=1):
                     sums[mode, h] += float(((p[0] - frames[k + h]) ** 2).sum())
-                    fed = p if mode == 0 else (p > 0.5).to(p.dtype)
-                    p, s, _ = model.step(fed, actions[k + h][None], s)
-        prediction, state, _ = model.step(frames[k][None], actions[k][None], state)
-        state_prediction = prediction
+        state_prediction, state, _ = model.step(frames[k][None], actions[k][None], state)
     return sums[0], sums[1], starts
 
 
@@ -131,8 +112,8 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
                    every: int) -> dict:
     """Every metric of one model over `episode_ids`; open-loop rollouts up to `horizon` (0: none, and
     `model` needs only `forward`)."""
-    everything, junction, changed = _Sums.zero(), _Sums.zero(), _Sums.zero()
-    per_variant: dict[str, _Sums] = {}
+    everything, junction, changed = FrameErrors(), FrameErrors(), FrameErrors()
+    per_variant: dict[str, FrameErrors] = {}
     rms = []
     roll_soft, roll_binary, roll_starts = np.zeros(horizon), np.zeros(horizon), 0
     pixels = int(np.prod(dataset.data[keys.IMAGE].shape[1:]))
@@ -144,16 +125,16 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         predictions = model(frames, actions[None]).predictions  # (1, T, 1, H, W)
         truth = frames[0, 1:, 0].numpy()  # (T-1, H, W) scored frames
         soft = predictions[0, 1:, 0].numpy()
-        soft_sq = (soft - truth) ** 2
-        binary_sq = ((soft > 0.5).astype(np.float32) - truth) ** 2
-        everything.add(soft_sq, binary_sq)
-        per_variant.setdefault(dataset.episode_variants[int(e)], _Sums.zero()).add(soft_sq, binary_sq)
+        episode = FrameErrors()
+        episode.add(soft, truth)
+        everything.add(soft, truth)
+        per_variant.setdefault(dataset.episode_variants[int(e)], FrameErrors()).add(soft, truth)
         at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0 if keys.LABEL_JUNCTION in ep else np.zeros(len(truth), bool)
-        junction.add(soft_sq, binary_sq, at_junction)
+        junction.add(soft, truth, at_junction)
         moved = (ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]).any(axis=(1, 2))
-        changed.add(soft_sq, binary_sq, moved)
+        changed.add(soft, truth, moved)
         # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
-        rms.append((np.sqrt(soft_sq.sum()) / len(truth), np.sqrt(binary_sq.sum()) / len(truth)))
+        rms.append((np.sqrt(episode.soft_sq) / len(truth), np.sqrt(episode.binary_sq) / len(truth)))
         if horizon > 0:  # horizon 0: next-frame scores only (the rollouts step the model at batch 1)
             s, b, n = rollout_errors(model, frames[0], actions, horizon, every)
             roll_soft += s
@@ -178,7 +159,8 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         "per_variant_mse_soft": {k: v.mse()[0] for k, v in sorted(per_variant.items())},
         "rollout_mse_soft": (roll_soft / denom).tolist(), "rollout_mse_binary": (roll_binary / denom).tolist(),
         "activity": activity,
-        "frames": {"scored": everything.n // pixels, "junction": junction.n // pixels, "changed": changed.n // pixels,
+        "frames": {"scored": everything.pixels // pixels, "junction": junction.pixels // pixels,
+                   "changed": changed.pixels // pixels,
                    "rollout_starts": roll_starts},
         "seconds": round(seconds, 2),
     }

@@ -1,9 +1,10 @@
-"""One model stepped over one recorded window with its internals: the step shared by training's Rerun
-log (`train/rerun_log.py`) and the report's analysis (`report/analysis.py`).
+"""Model internals in one shape: `SequenceInternals`, one model stepped over one recorded window, as numpy.
+Training's Rerun log (`train/rerun_log.py`), the report's analysis (`report/analysis.py`) and the live loop
+(`live/online.py`) read the model's internals through this module, and ask it whether a model has layers.
 
-Row k is what `model.step(i_k, u_k, return_internals=True)` returns: the prediction of frame k + 1 and
-the internals of the updated state (model/interface.py `StepInternals`). Callers that line rows up with
-frames (the Rerun log) shift by one themselves.
+Row k of `step_internals` is what `model.step(i_k, u_k, return_internals=True)` returns: the prediction of
+frame k + 1 and the internals of the updated state (model/interface.py `StepInternals`); `frame_aligned`
+shifts the rows by one so that row t lines up with frame t, as the sequence API's predictions do.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
+
+from model import MTAFAPredNet
 
 LAYER_KEYS = ("unit_outputs", "mixed", "attention", "unit_images")
 """The `StepInternals` entries kept, each a per-layer list."""
@@ -31,6 +34,33 @@ class SequenceInternals:
     """(T, N) per layer, Eq 5."""
     unit_images: list[np.ndarray] = field(default_factory=list)
     """(T, N, C_target_l, h, w): the image each unit alone generates (Eq 7)."""
+
+    @property
+    def attention_stacked(self) -> np.ndarray:
+        """(T, L, N): `attention` as one array."""
+        return np.stack(self.attention, axis=1)
+
+    @property
+    def predicted_frames(self) -> np.ndarray:
+        """(T, H, W): the predictions of a one-channel frame, without their channel axis."""
+        return self.predictions[:, 0]
+
+    def cut(self, steps: int) -> SequenceInternals:
+        """The first `steps` rows."""
+        return SequenceInternals(self.predictions[:steps], **{key: [m[:steps] for m in getattr(self, key)]
+                                                             for key in LAYER_KEYS})
+
+
+def has_layers(model: torch.nn.Module) -> bool:
+    """Whether the model has PredNet's layers, each with its generative units, attention, R_l and targets X_l
+    in its internals (mtafa, mtafa_noaction, prednet), rather than one flat state (copy_last, lstm,
+    lstm_action, convlstm_action)."""
+    return isinstance(model, MTAFAPredNet)
+
+
+def layer_shape(model: torch.nn.Module) -> tuple[int, int]:
+    """(layers, generative units per layer) of a model with layers; (0, 0) for a flat one."""
+    return (model.config.num_layers, model.config.num_units) if has_layers(model) else (0, 0)
 
 
 @torch.no_grad()
@@ -66,3 +96,22 @@ def step_internals_batch(model: torch.nn.Module, frames: torch.Tensor, actions: 
     pred = np.stack(predictions, 1)  # (B, T, C, H, W)
     return [SequenceInternals(pred[b], **{key: [v[b] for v in per_layer] for key, per_layer in stacked.items()})
             for b in range(batch)]
+
+
+@torch.no_grad()
+def frame_aligned(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor) -> SequenceInternals:
+    """`step_internals` of one window (1, T, C, H, W) with row t lined up with frame t: `predictions[t]`
+    predicts frame t (row 0 from the initial state, zeros when a model keeps no prediction in it), and the
+    internals of row t describe the state that predicts frame t (row 0, the empty initial state, repeats
+    row 1's)."""
+    stepped = step_internals(model, frames, actions)
+    first = getattr(model.init_state(1, frames.device, frames.dtype), "prediction", None)
+    first = np.zeros(frames.shape[2:], np.float32) if first is None else first[0].cpu().numpy()  # (C, H, W)
+    shifted = {key: [np.concatenate([m[:1], m[:-1]]) for m in getattr(stepped, key)] for key in LAYER_KEYS}
+    return SequenceInternals(np.concatenate([first[None], stepped.predictions[:-1]]), **shifted)
+
+
+def representation_change(mixed: list[np.ndarray]) -> list[np.ndarray]:
+    """Per layer, (T,) the mean absolute step-to-step change of R_l (T, C_l, h, w); NaN at t = 0."""
+    return [np.concatenate([[np.nan], np.abs(np.diff(m, axis=0)).mean(axis=tuple(range(1, m.ndim)))])
+            for m in mixed]

@@ -32,8 +32,9 @@ from model.interface import flatten_state, unflatten_state
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
 from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap
-from train.activity import has_layers, layer_activity
-from train.rerun_log import TrainingLogger
+from train.activity import layer_activity
+from train.internals import has_layers
+from train.rerun_log import log_sequence, open_view
 from train.streams import EpisodeStreams, StreamState
 from train.threads import resolve_threads
 
@@ -343,15 +344,16 @@ def _start(cfg: TrainConfig, world: World, device: torch.device) -> _Run:
     return run
 
 
-def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logger: TrainingLogger) -> dict:
+def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logger) -> dict:
     """Validate on the held-out episodes, log it, and return the history entry."""
     val_loss, val_mse, val_layers = validate(run.model, val_set)
     entry = {"step": run.step, "train_loss": loss_value, "val_loss": val_loss, "val_frame_mse": val_mse,
              "val_layer_errors": val_layers}
     if run.world.is_main and len(val_set) and has_layers(run.model):
         entry["val_activity"] = layer_activity(run.model, *val_set.groups[0])
-        logger.log_activity(run.step, entry["val_activity"])
-    logger.log_validation(run.step, val_loss, val_layers)
+        activity = entry["val_activity"]
+        logger.log_activity(run.step, activity["temporal_std_ratio"], activity["constant_target_channels"])
+    logger.log_validation_loss(run.step, val_loss, val_layers)
     return entry
 
 
@@ -362,8 +364,8 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
     batches = _Batches(cfg, run.dataset, run.split[0], run.rng, world, run.model, device, run.ckpt)
     val_set = validation_set(run.dataset, run.split[1], device)
     # Only rank 0 records; the others open no sink.
-    logger = TrainingLogger.open(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, run.model,
-                                 resumed_at=run.step if run.ckpt is not None else None)
+    logger = open_view(cfg if world.is_main else replace(cfg, rerun="none"), run_dir, run.model,
+                       resumed_at=run.step if run.ckpt is not None else None)
     val_sample = None
     if len(val_set) and world.is_main:  # one fixed validation sequence for the Rerun views
         frames, actions = val_set.groups[0]
@@ -386,13 +388,13 @@ def _run(cfg: TrainConfig, world: World, device: torch.device) -> TrainResult:
                 )
             run.step += 1
             bar.update(1)
-            logger.log_train(run.step, loss_value, layer_errors)
+            logger.log_train_loss(run.step, loss_value, layer_errors)
             if run.step % cfg.eval_every == 0 or run.step == cfg.steps:
                 run.history.append(_validation_entry(run, loss_value, val_set, logger))
                 bar.set_postfix(train=f"{loss_value:.4f}", val=f"{run.history[-1]['val_loss']:.4f}")
                 run.save(batches)
             if val_sample is not None and cfg.log_every and (run.step % cfg.log_every == 0 or run.step == cfg.steps):
-                logger.log_sequence(run.step, run.model, *val_sample)
+                log_sequence(logger, run.step, run.model, *val_sample)
     finally:
         bar.close()
         logger.close()

@@ -10,15 +10,20 @@ from __future__ import annotations
 import numpy as np
 import rerun as rr
 
+# Frames are drawn from FLOOR_GREY (no line, probability 0) to LINE_GREY (line, 1), not black to white: the
+# viewer's panels are near-black in its dark theme and white in its light one, and a frame's floor or line
+# pixels at its edge would otherwise melt into the panel around it.
+FLOOR_GREY = 40
+LINE_GREY = 215
 # Okabe-Ito colours, distinguishable with the common colour-vision deficiencies; a hit is drawn like
-# a line pixel in the camera frame (white), a correct negative like the floor (black).
-COLOR_HIT = (255, 255, 255)
+# a line pixel in the camera frame (near-white), a correct negative like the floor (dark grey).
+COLOR_HIT = (LINE_GREY,) * 3
 COLOR_MISS = (230, 159, 0)  # orange: line in the frame, not predicted
 COLOR_FALSE_ALARM = (86, 180, 233)  # sky blue: predicted, not in the frame
-COLOR_CORRECT_NEGATIVE = (0, 0, 0)
+COLOR_CORRECT_NEGATIVE = (FLOOR_GREY,) * 3
 DIFF_LEGEND = (
     "white: hit (line, predicted) | orange: miss (line, not predicted) | "
-    "blue: false alarm (predicted, no line) | black: floor, not predicted"
+    "blue: false alarm (predicted, no line) | dark grey: floor, not predicted"
 )
 
 
@@ -40,11 +45,13 @@ def diff_overlay(actual: np.ndarray, predicted: np.ndarray, threshold: float = 0
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:
-    """{0, 1} frames or [0, 1] probabilities (any float or integer dtype) -> uint8 grey levels 0..255."""
+    """{0, 1} frames or [0, 1] probabilities (any float or integer dtype) -> uint8 grey levels FLOOR_GREY (0)
+    .. LINE_GREY (1)."""
     image = np.asarray(image)
     if image.dtype == np.uint8 and image.size and image.max() > 1:
         return image  # already grey levels
-    return np.clip(np.rint(image.astype(np.float32) * 255.0), 0, 255).astype(np.uint8)
+    p = np.clip(image.astype(np.float32), 0.0, 1.0)
+    return np.rint(FLOOR_GREY + p * (LINE_GREY - FLOOR_GREY)).astype(np.uint8)
 
 
 def squeeze_channel(frames: np.ndarray, name: str, ndim: int) -> np.ndarray:

@@ -268,8 +268,9 @@ class LiveLogger:
 
 
 def live_blueprint(num_layers: int, num_units: int, plot_window_steps: int = 500, dt_s: float = 0.02) -> rrb.Blueprint:
-    """Camera images and plots (the last `plot_window_steps` steps of `dt_s` seconds) on the left; the map
-    and the GU tabs on the right."""
+    """Camera images (a 2 x 2 grid, so that their titles fit) and plots (the last `plot_window_steps` steps of
+    `dt_s` seconds) on the left; the map and every layer's GU representations on the right. Opens at the
+    latest step; the side panels start collapsed, so that the views get the window's width."""
     window = [
         rrb.VisibleTimeRange(paths.TIMELINE_STEP, start=rrb.TimeRangeBoundary.cursor_relative(seq=-plot_window_steps),
                              end=rrb.TimeRangeBoundary.cursor_relative(seq=0)),
@@ -277,26 +278,31 @@ def live_blueprint(num_layers: int, num_units: int, plot_window_steps: int = 500
                              start=rrb.TimeRangeBoundary.cursor_relative(seconds=-dt_s * plot_window_steps),
                              end=rrb.TimeRangeBoundary.cursor_relative(seconds=0.0)),
     ]
-    camera = rrb.Horizontal(
+    camera = rrb.Grid(
         rrb.Spatial2DView(origin=paths.CAMERA_FRAME, name="Frame i_k"),
         rrb.Spatial2DView(origin=paths.CAMERA_PREDICTED, name="Its prediction"),
         rrb.Spatial2DView(origin=paths.CAMERA_DIFF, name="Diff: white hit, orange miss, blue false alarm"),
         rrb.Spatial2DView(origin=paths.CAMERA_PREDICTED_NEXT, name="Predicted i_k+1"),
+        grid_columns=2,
     )
     plots = rrb.Vertical(
         camera,
         rrb.TimeSeriesView(origin=paths.WHEELS, name="Wheel velocity (rad/s)", time_ranges=window),
         rrb.TimeSeriesView(origin=paths.ERROR_RUNNING, name="Running pixel error", time_ranges=window),
-        rrb.Horizontal(*[rrb.TimeSeriesView(origin=paths.attention_path(layer), name=f"L{layer} attention",
-                                            time_ranges=window) for layer in range(num_layers)]),
-        row_shares=[2, 1, 1, 1],
+        *([rrb.Horizontal(*[rrb.TimeSeriesView(origin=paths.attention_path(layer), name=f"L{layer} attention",
+                                               time_ranges=window) for layer in range(num_layers)])]
+          if num_layers else []),
+        row_shares=[3, 1, 1, 1] if num_layers else [3, 1, 1],
     )
-    units = rrb.Tabs(*[
-        rrb.Horizontal(*representation_tensor_views(paths.representation_path(layer), layer, num_units, "R"),
-                       name=f"Layer {layer} GU")
-        for layer in range(num_layers)
-    ])
+    right = [map_view.map_view()]
+    if num_layers:
+        right.append(rrb.Vertical(*[
+            rrb.Horizontal(*representation_tensor_views(paths.representation_path(layer), layer, num_units, "R"))
+            for layer in range(num_layers)
+        ]))
     return rrb.Blueprint(
-        rrb.Horizontal(plots, rrb.Vertical(map_view.map_view(), units, row_shares=[3, 1]), column_shares=[1, 1]),
-        rrb.TimePanel(timeline=paths.TIMELINE_STEP),
+        rrb.Horizontal(plots, rrb.Vertical(*right, row_shares=[1, 1][:len(right)]), column_shares=[1, 1]),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline=paths.TIMELINE_STEP, play_state="following", state="collapsed"),
     )

@@ -14,9 +14,12 @@ Timelines
 | `val_frame` | sequence: validation sequences laid end to end | training (logged sequences) |
 
 `val_frame` is not the time within one sequence: sequence i occupies its own range of `val_frame`
-(with one empty frame before the next), so time-series plots of attention or representation change
-never draw two sequences on top of each other. Every frame of a logged sequence also carries its
-`train_step`, so on the `train_step` timeline the images show the last frame of the latest sequence.
+(with one empty frame before the next), so scrubbing it steps through the frames of every logged sequence.
+Every frame of a logged sequence also carries its `train_step`, so on the `train_step` timeline (where the
+training layout opens) the images show the last frame of the latest sequence. A sequence's per-frame series
+(commands, pixel error, attention, representation change) are bar charts over its frames, logged once per
+sequence on both timelines: a time-series plot would draw them on `val_frame` only, and show nothing on
+`train_step`.
 """
 
 from __future__ import annotations
@@ -108,8 +111,12 @@ VALIDATION_FRAME = "validation/frame"
 VALIDATION_PREDICTED = "validation/predicted"
 VALIDATION_DIFF = "validation/diff"
 VALIDATION_COMMAND = "validation/command"
+"""Per frame of the sequence, the wheel commands: `validation/command/left` and `/right` (BarCharts)."""
 VALIDATION_FRAME_ERROR = "validation/frame_error"
-"""Per frame of the sequence: mean absolute pixel error of the model and of copy-last-frame."""
+"""Per frame of the sequence: mean absolute pixel error of the model (`/model`) and of copy-last-frame
+(`/copy_last`) (BarCharts)."""
+VALIDATION_ATTENTION = "validation/attention"
+VALIDATION_CHANGE = "validation/representation_change"
 
 
 def attention_path(layer: int) -> str:
@@ -130,6 +137,21 @@ def generated_tensor_path(layer: int) -> str:
 def generated_image_path(layer: int, unit: int) -> str:
     """The frame that `unit` of a one-channel (bottom) `layer` alone would generate (Image)."""
     return f"{MODEL}/layer{layer}/unit{unit}/generated"
+
+
+def validation_series_path(group: str, name: str) -> str:
+    """One bar series of a logged sequence: `group` one of the VALIDATION_* series paths."""
+    return f"{group}/{name}"
+
+
+def validation_attention_path(layer: int) -> str:
+    """Per frame of a logged sequence, the attention over `layer`'s units: below it one BarChart per unit."""
+    return f"{VALIDATION_ATTENTION}/layer{layer}"
+
+
+def validation_change_path(layer: int) -> str:
+    """Per frame of a logged sequence, the step-to-step change of `layer`'s representation (BarChart)."""
+    return f"{VALIDATION_CHANGE}/layer{layer}"
 
 
 def representation_change_path(layer: int) -> str:

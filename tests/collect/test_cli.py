@@ -256,3 +256,79 @@ def test_append_grows_a_collection_to_what_a_fresh_run_gives(tmp_path):
     make_fake(grown, episodes=4, append=True)
     make_fake(fresh, episodes=4)
     assert_same_arrays(grown, fresh)
+
+
+def _committed(path: Path) -> int:
+    """Episodes committed to the store at `path` so far (0 before it exists), from its root metadata."""
+    try:
+        return json.loads((path / "zarr.json").read_text())["attributes"]["commit"]["num_episodes"]
+    except (OSError, ValueError, KeyError):
+        return 0
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_ctrl_c_to_the_process_group_is_one_line_whatever_the_workers(tmp_path, workers):
+    """SIGINT to the whole process group, as a terminal sends it, while episodes are in flight: exit 130 and
+    the one line, never a traceback (the pool's thread once failed on futures cancelled from outside it)."""
+    path = tmp_path / "sigint.zarr"
+    cmd = [sys.executable, "-m", "collect.cli", "--out", str(path), "--variants", "base,junction,random",
+           "--episodes", "4", "--steps", "400", "--workers", str(workers), "--no-progress", "--commit-interval-s", "0"]
+    with (tmp_path / "stderr").open("w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 120
+            while _committed(path) < 1 and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            os.killpg(proc.pid, signal.SIGINT)
+            code = proc.wait(timeout=60)
+        finally:
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            proc.wait()
+    stderr = (tmp_path / "stderr").read_text()
+    lines = _error_lines(stderr)
+    assert code == INTERRUPT_EXIT and len(lines) == 1 and "Traceback" not in stderr, stderr
+    assert lines[0].startswith("linetracer-collect: interrupted: ")
+    assert 1 <= open_dataset(path).num_episodes < 12
+
+
+def test_an_out_that_cannot_be_created_is_a_usage_error_in_one_sentence(tmp_path, capsys):
+    blocker = tmp_path / "file.txt"
+    blocker.write_text("not a folder")
+    assert collect_main(["--out", str(blocker / "lt.zarr"), "--episodes", "1", "--steps", "5", "--workers", "0",
+                         "--no-progress"]) == 2
+    lines = _error_lines(capsys.readouterr().err)
+    assert len(lines) == 1 and lines[0].startswith(f"linetracer-collect: error: {blocker / 'lt.zarr'}: cannot create"), lines
+    assert blocker.read_text() == "not a folder"
+
+
+def test_inspect_verify_reads_every_chunk_and_names_the_corrupt_episodes(reference, tmp_path, capsys):
+    import shutil
+
+    import zarr
+
+    assert inspect_main([str(reference), "--verify"]) == 0
+    assert "verified: " in capsys.readouterr().out
+    ds = open_dataset(reference)
+    wrong_value = tmp_path / "nan.zarr"
+    shutil.copytree(reference, wrong_value)
+    frame = int(ds.episode_starts[3]) + 7
+    zarr.open_array(str(wrong_value / "data" / "observation.pose"), mode="r+")[frame] = [np.nan, 0.0, 0.0]
+    zarr.open_array(str(wrong_value / "data" / "observation.image"), mode="r+")[frame + 300, 0, 0] = 7
+    unreadable = tmp_path / "garbage.zarr"
+    shutil.copytree(reference, unreadable)
+    (unreadable / "data" / "action" / "c" / "0" / "0").write_bytes(b"\x00 not a zstd frame " * 8)
+    # Without --verify, the value rules are not checked: the summary prints.
+    assert inspect_main([str(wrong_value)]) == 0
+    capsys.readouterr()
+    assert inspect_main([str(wrong_value), "--verify"]) == 2
+    (line,) = _error_lines(capsys.readouterr().err)
+    late = int(ds.data["episode_index"][frame + 300])
+    assert line.startswith(f"linetracer-inspect: error: {wrong_value}: 2 corrupt episode(s): 3, {late} (")
+    assert "data/observation.pose" in line and "data/observation.image" in line
+    assert inspect_main([str(unreadable), "--verify"]) == 2
+    (line,) = _error_lines(capsys.readouterr().err)
+    everyone = ", ".join(map(str, range(ds.num_episodes)))  # chunk 0 holds every frame of this small store
+    assert f"{ds.num_episodes} corrupt episode(s): {everyone}" in line and "data/action chunk 0 unreadable" in line

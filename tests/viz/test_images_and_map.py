@@ -26,9 +26,13 @@ def test_diff_overlay_threshold_and_time_axis():
         images.diff_overlay(actual, predicted[:2])
 
 
-def test_grey_levels():
-    np.testing.assert_array_equal(images.to_gray_u8(np.array([0, 1], dtype=np.uint8)), [0, 255])
-    np.testing.assert_array_equal(images.to_gray_u8(np.array([0.0, 0.5, 0.998, 1.2])), [0, 128, 254, 255])
+def test_grey_levels_stay_off_both_themes_backgrounds():
+    floor, line = images.FLOOR_GREY, images.LINE_GREY
+    np.testing.assert_array_equal(images.to_gray_u8(np.array([0, 1], dtype=np.uint8)), [floor, line])
+    np.testing.assert_array_equal(images.to_gray_u8(np.array([-0.5, 0.0, 0.5, 1.0, 1.2])),
+                                  [floor, floor, round((floor + line) / 2), line, line])
+    # The viewer's panels: near-black (dark theme) and white (light theme); a frame is neither.
+    assert 25 <= floor and line <= 230 and line - floor >= 150
     grey = np.array([3, 200], dtype=np.uint8)
     np.testing.assert_array_equal(images.to_gray_u8(grey), grey)
 

@@ -4,10 +4,10 @@ from pathlib import Path
 
 import viz
 
-ALLOWED = {"rerun", "numpy", "viz"}
+ALLOWED = {"rerun", "numpy", "viz", "commandline"}  # commandline: the --rerun flag's grammar (shared/STYLE.md)
 
 
-def test_viz_imports_only_rerun_numpy_and_the_standard_library():
+def test_viz_imports_only_rerun_numpy_commandline_and_the_standard_library():
     for path in Path(viz.__file__).parent.glob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
             if isinstance(node, ast.Import):

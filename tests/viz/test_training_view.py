@@ -67,9 +67,13 @@ def test_sequences_lie_end_to_end_on_val_frame(training_file):
     assert frames == {**{k: 5 for k in range(T)}, **{k: 10 for k in range(T + 1, 2 * T + 1)}}
     for entity in (paths.VALIDATION_PREDICTED, paths.VALIDATION_DIFF, paths.generated_image_path(0, 2)):
         assert rec.rows[entity] == 2 * T, entity
-    # Series get a Clear on the empty frame so plots do not join two sequences.
-    assert rec.rows[paths.attention_path(0)] == 2 * T + 2
-    assert rec.rows[paths.representation_change_path(1)] == 2 * (T - 1) + 2  # t = 0 was NaN
+    # A sequence's per-frame series are one bar chart per sequence, at its first val_frame and at its
+    # train_step: the layout opens on train_step, where a val_frame-only series would show nothing.
+    for series in (paths.validation_series_path(paths.VALIDATION_COMMAND, "left"),
+                   paths.validation_series_path(paths.validation_attention_path(0), "unit2"),
+                   paths.validation_change_path(1)):
+        assert rec.rows_by(series, paths.TIMELINE_VAL_FRAME, paths.TIMELINE_TRAIN_STEP) == {0: 5, T + 1: 10}, series
+    assert not any(e.startswith(paths.ATTENTION) for e in rec.rows)  # the live loop's time series, not training's
 
 
 def test_units_are_tensors_with_named_dims(training_file):
@@ -88,13 +92,15 @@ def test_units_are_tensors_with_named_dims(training_file):
 def test_frame_error_scores_model_and_copy_last(training_file):
     path, sequences = training_file
     rec = read_recording(path)
-    errors = rec.rows_by(paths.VALIDATION_FRAME_ERROR, paths.TIMELINE_VAL_FRAME, "Scalars:scalars")
-    assert sorted(k for k, v in errors.items() if v) == [*range(1, T), *range(T + 2, 2 * T + 1)]
     f = sequences[0]["frames"].astype(float)
-    for t in range(1, T):
-        model, copy_last = errors[t]
-        assert model == 0.0  # the predictions were the frames themselves
-        assert copy_last == pytest.approx(np.abs(f[t] - f[t - 1]).mean())
+    for name, expected in (("model", np.zeros(T - 1)),  # the predictions were the frames themselves
+                           ("copy_last", np.abs(f[1:] - f[:-1]).mean(axis=(1, 2)))):
+        series = paths.validation_series_path(paths.VALIDATION_FRAME_ERROR, name)
+        first = rec.rows_by(series, paths.TIMELINE_TRAIN_STEP, "BarChart:values")[5][0]  # the sequence at step 5
+        np.testing.assert_allclose(np.array(first["buffer"], dtype=np.float64).reshape(-1), expected)
+        # Bars at frames 1..T-1 (frame 0 is never scored), the model's left of copy-last's.
+        abscissa = np.array(rec.rows_by(series, paths.TIMELINE_TRAIN_STEP, "BarChart:abscissa")[5][0]["buffer"])
+        np.testing.assert_allclose(abscissa, np.arange(1, T) + (-0.2 if name == "model" else 0.2))
 
 
 def test_training_blueprint_lays_out_every_unit(training_file):

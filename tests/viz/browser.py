@@ -1,0 +1,237 @@
+"""Rerun's web viewer in headless Chromium, for tests/viz/test_viewer.py and for the pictures in the README
+and docs (`python -m tests.viz.browser OUT_DIR` writes them from the same recordings and screenshots).
+
+How, and why so (rerun-sdk 0.41):
+- the viewer's page and wasm come from `rerun.serve_web_viewer` in a process of its own (started in its own
+  session, stopped by its process group), and the `.rrd` from a local HTTP server that sends an
+  `Access-Control-Allow-Origin` header; the viewer is handed the file's URL (`?url=`). `rerun FILE
+  --serve-web` would keep a core busy for as long as it serves the file;
+- the page asks for remote fonts, a release check and telemetry: every request that is not to this machine
+  is refused, not waited for;
+- Chromium is Debian's (`/usr/bin/chromium`; playwright's own browser download is not used), headless,
+  software-rendered, with a fresh profile, driven by playwright from PyPI;
+- a `#when=` fragment in the URL does not select a time: the blueprints open at the latest step themselves
+  (`play_state="following"`).
+
+The viewer draws everything into one canvas. `panes` finds the views in a screenshot by the 1-pixel lines
+that egui_tiles draws between tiles, so a test can count the views drawn and check that none is blank.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+from pathlib import Path
+
+import numpy as np
+
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync")
+VIEWPORT = {"width": 1600, "height": 1000}  # the viewer's titles must be readable at this size
+LOAD_TIMEOUT_S = 240.0  # the first load compiles the viewer's wasm: ~40 s on 2 busy cores
+SETTLE_S = 2.0  # after the views first draw, for the rest of the frame and the images' upload
+TOP_BAR_PX = 40  # the viewer's own top bar, above the viewport
+
+
+def why_not() -> str | None:
+    """Why the browser test cannot run here, or None."""
+    try:
+        import playwright.sync_api  # noqa: F401
+    except ImportError:
+        return "playwright is not installed (pip install 'linetracer[dev]')"
+    if not Path(CHROMIUM).is_file():
+        return f"no Chromium at {CHROMIUM} (apt-get install chromium; .ci/run installs it)"
+    try:
+        import PIL  # noqa: F401
+    except ImportError:
+        return "Pillow is not installed (pip install 'linetracer[dev]')"
+    return None
+
+
+class _FilesWithCors(SimpleHTTPRequestHandler):
+    """Serves a folder to the viewer's page, which lives on another port (another origin)."""
+
+    def end_headers(self) -> None:
+        self.send_header("Access-Control-Allow-Origin", "*")
+        super().end_headers()
+
+    def log_message(self, *args) -> None:  # the test's output stays the test's
+        pass
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            socket.create_connection(("127.0.0.1", port), 0.2).close()
+            return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the Rerun web viewer did not listen on port {port} within {timeout_s:.0f} s")
+            time.sleep(0.1)
+
+
+@dataclass
+class Browser:
+    """A headless Chromium page next to a served web viewer and a served folder of recordings."""
+
+    page: object
+    viewer_port: int
+    files_port: int
+    refused: list[str]
+
+    def open(self, rrd: str, theme: str) -> float:
+        """Open `rrd` (a path below the served folder) in `theme` ("dark" or "light"); returns the seconds
+        until its views drew."""
+        t0 = time.monotonic()
+        url = (f"http://127.0.0.1:{self.viewer_port}/?url=http://127.0.0.1:{self.files_port}/{rrd}"
+               f"&persist=0&theme={theme}")
+        self.page.goto(url, wait_until="commit")
+        # Drawn: the viewport below the top bar is no longer one colour (the page's background).
+        while time.monotonic() - t0 < LOAD_TIMEOUT_S:
+            time.sleep(1.0)
+            if self.screenshot()[TOP_BAR_PX:].std() > 10:
+                time.sleep(SETTLE_S)
+                return time.monotonic() - t0
+        raise RuntimeError(f"{rrd}: the viewer drew nothing within {LOAD_TIMEOUT_S:.0f} s")
+
+    def screenshot(self, path: Path | None = None) -> np.ndarray:
+        """The page as an (H, W, 3) uint8 array (and a PNG at `path`)."""
+        from PIL import Image
+
+        png = self.page.screenshot()
+        if path is not None:
+            Path(path).write_bytes(png)
+        return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
+
+    def click(self, x: float, y: float) -> None:
+        self.page.mouse.click(x, y)
+        time.sleep(SETTLE_S)
+
+
+@contextmanager
+def browser(folder: Path) -> Iterator[Browser]:
+    """Serve `folder` and the web viewer, and open a headless Chromium page; everything is stopped after."""
+    from playwright.sync_api import sync_playwright
+
+    files_port, viewer_port = _free_port(), _free_port()
+    files = ThreadingHTTPServer(("127.0.0.1", files_port), functools.partial(_FilesWithCors, directory=str(folder)))
+    threading.Thread(target=files.serve_forever, daemon=True).start()
+    viewer = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time, rerun\n"
+         f"rerun.serve_web_viewer(web_port={viewer_port}, open_browser=False)\n"
+         "sys.stdin.read()"],  # until this process ends: the pipe closes then
+        stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    profile = tempfile.mkdtemp(prefix="linetracer-chromium-")
+    try:
+        _wait_for_port(viewer_port)
+        with sync_playwright() as playwright:
+            context = playwright.chromium.launch_persistent_context(
+                profile, executable_path=CHROMIUM, args=list(CHROMIUM_FLAGS), viewport=VIEWPORT)
+            try:
+                refused: list[str] = []
+                local = ("http://127.0.0.1:", "ws://127.0.0.1:")
+
+                def route(request_route) -> None:
+                    url = request_route.request.url
+                    if url.startswith(local):
+                        request_route.continue_()
+                    else:  # fonts, the release check, telemetry: refused at once, not waited for
+                        refused.append(url)
+                        request_route.abort()
+
+                context.route("**/*", route)
+                yield Browser(context.new_page(), viewer_port, files_port, refused)
+            finally:
+                context.close()
+    finally:
+        files.shutdown()
+        files.server_close()
+        try:
+            os.killpg(viewer.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+        viewer.wait(timeout=10)
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+# --- finding the views in a screenshot ---------------------------------------------------------------
+@dataclass(frozen=True)
+class Pane:
+    """A rectangle of the viewport between tile separators: x0 <= x < x1, y0 <= y < y1 (pixels)."""
+
+    x0: int
+    y0: int
+    x1: int
+    y1: int
+
+    @property
+    def width(self) -> int:
+        return self.x1 - self.x0
+
+    @property
+    def height(self) -> int:
+        return self.y1 - self.y0
+
+
+def separator_colour(image: np.ndarray) -> tuple[int, int, int]:
+    """The colour of the lines between tiles: the commonest colour of the pixel columns (and rows) of the
+    viewport that are one colour from top to bottom yet differ from both neighbours."""
+    counts: dict[tuple, int] = {}
+    for axis_image in (image, image.transpose(1, 0, 2)):
+        uniform = (axis_image == axis_image[:1]).all(axis=(0, 2))  # (W,) columns of one colour
+        for x in np.flatnonzero(uniform[1:-1]) + 1:
+            here, left, right = axis_image[0, x], axis_image[0, x - 1], axis_image[0, x + 1]
+            if not uniform[x - 1] or not uniform[x + 1] or ((here != left).any() and (here != right).any()):
+                key = tuple(int(v) for v in here)
+                counts[key] = counts.get(key, 0) + 1
+    if not counts:
+        raise ValueError("no separator lines in the image")
+    return max(counts, key=counts.get)
+
+
+def panes(image: np.ndarray, colour: tuple[int, int, int], box: Pane, min_px: int = 12) -> list[Pane]:
+    """The leaves of the guillotine cut of `box` along full-length lines of `colour` (egui_tiles' layout is
+    nested rows and columns, so its separators cut the viewport that way), top-left first."""
+    region = image[box.y0:box.y1, box.x0:box.x1]
+    on = (region == np.asarray(colour, dtype=image.dtype)).all(axis=2)  # (h, w)
+    for axis in (1, 0):  # columns first, then rows
+        full = on.all(axis=0) if axis == 1 else on.all(axis=1)
+        cuts = np.flatnonzero(full)
+        if not len(cuts):
+            continue
+        size = box.width if axis == 1 else box.height
+        edges, start = [], 0
+        for cut in [*cuts.tolist(), size]:
+            if cut - start >= min_px:
+                edges.append((start, cut))
+            start = cut + 1
+        if len(edges) == 1 and edges[0] == (0, size):
+            continue
+        out = []
+        for a, b in edges:
+            child = (Pane(box.x0 + a, box.y0, box.x0 + b, box.y1) if axis == 1 else
+                     Pane(box.x0, box.y0 + a, box.x1, box.y0 + b))
+            out += panes(image, colour, child, min_px)
+        return out
+    return [box]
