@@ -43,8 +43,10 @@ CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic
                   "--disable-background-networking", "--disable-component-update", "--disable-sync")
 VIEWPORT = {"width": 1600, "height": 1000}  # the viewer's titles must be readable at this size
 LOAD_TIMEOUT_S = 240.0  # the first load compiles the viewer's wasm: ~40 s on 2 busy cores
-SETTLE_S = 2.0  # after the views first draw, for the rest of the frame and the images' upload
+SETTLE_S = 0.5  # between looks after a click
+STEADY_GAP_S = 1.0  # between the two screenshots that must be equal
 TOP_BAR_PX = 40  # the viewer's own top bar, above the viewport
+LINE_FRACTION = 0.99  # of a line's pixels in the separator colour, for it to cut
 
 
 def why_not() -> str | None:
@@ -100,20 +102,39 @@ class Browser:
     files_port: int
     refused: list[str]
 
+    def theme(self, theme: str) -> None:
+        """The viewer follows the system's theme: switch it, "dark" or "light", without reloading."""
+        self.page.emulate_media(color_scheme=theme)
+
     def open(self, rrd: str, theme: str) -> float:
         """Open `rrd` (a path below the served folder) in `theme` ("dark" or "light"); returns the seconds
         until its views drew."""
         t0 = time.monotonic()
-        url = (f"http://127.0.0.1:{self.viewer_port}/?url=http://127.0.0.1:{self.files_port}/{rrd}"
-               f"&persist=0&theme={theme}")
+        self.theme(theme)
+        url = f"http://127.0.0.1:{self.viewer_port}/?url=http://127.0.0.1:{self.files_port}/{rrd}&persist=0"
         self.page.goto(url, wait_until="commit")
         # Drawn: the viewport below the top bar is no longer one colour (the page's background).
         while time.monotonic() - t0 < LOAD_TIMEOUT_S:
             time.sleep(1.0)
             if self.screenshot()[TOP_BAR_PX:].std() > 10:
-                time.sleep(SETTLE_S)
                 return time.monotonic() - t0
         raise RuntimeError(f"{rrd}: the viewer drew nothing within {LOAD_TIMEOUT_S:.0f} s")
+
+    def steady(self, path: Path | None = None, timeout_s: float = 120.0) -> np.ndarray:
+        """The page once two screenshots a moment apart are the same (the file read, every view drawn; a
+        screenshot of an idle page is cheap, of a busy one seconds), and a PNG of it at `path`."""
+        deadline = time.monotonic() + timeout_s
+        previous = self.screenshot()
+        while True:
+            time.sleep(STEADY_GAP_S)
+            image = self.screenshot()
+            if np.array_equal(image, previous) or time.monotonic() > deadline:
+                if path is not None:
+                    from PIL import Image
+
+                    Image.fromarray(image).save(path, optimize=True)
+                return image
+            previous = image
 
     def screenshot(self, path: Path | None = None) -> np.ndarray:
         """The page as an (H, W, 3) uint8 array (and a PNG at `path`)."""
@@ -124,9 +145,16 @@ class Browser:
             Path(path).write_bytes(png)
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
-    def click(self, x: float, y: float) -> None:
+    def click(self, x: float, y: float, timeout_s: float = 60.0) -> None:
+        """Click at (x, y) and wait until the page shows something else (a busy viewer answers late)."""
+        before = self.screenshot()
         self.page.mouse.click(x, y)
-        time.sleep(SETTLE_S)
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            time.sleep(SETTLE_S)
+            if not np.array_equal(self.screenshot(), before):
+                return
+        raise RuntimeError(f"a click at ({x:.0f}, {y:.0f}) changed nothing within {timeout_s:.0f} s")
 
 
 @contextmanager
@@ -195,19 +223,21 @@ class Pane:
 
 
 def separator_colour(image: np.ndarray) -> tuple[int, int, int]:
-    """The colour of the lines between tiles: the commonest colour of the pixel columns (and rows) of the
-    viewport that are one colour from top to bottom yet differ from both neighbours."""
-    counts: dict[tuple, int] = {}
-    for axis_image in (image, image.transpose(1, 0, 2)):
-        uniform = (axis_image == axis_image[:1]).all(axis=(0, 2))  # (W,) columns of one colour
-        for x in np.flatnonzero(uniform[1:-1]) + 1:
-            here, left, right = axis_image[0, x], axis_image[0, x - 1], axis_image[0, x + 1]
-            if not uniform[x - 1] or not uniform[x + 1] or ((here != left).any() and (here != right).any()):
-                key = tuple(int(v) for v in here)
-                counts[key] = counts.get(key, 0) + 1
-    if not counts:
-        raise ValueError("no separator lines in the image")
-    return max(counts, key=counts.get)
+    """The colour of the lines between tiles: the commonest colour of the pixel columns and rows that are one
+    colour from end to end, the panels' background colour (the image's commonest) aside."""
+    flat = image.reshape(-1, 3)
+    values, counts = np.unique(flat[:: max(len(flat) // 20000, 1)], axis=0, return_counts=True)
+    background = tuple(int(v) for v in values[counts.argmax()])
+    found: dict[tuple, int] = {}
+    for lines in (image.transpose(1, 0, 2), image):  # columns, then rows, each as (line, pixel, 3)
+        uniform = (lines == lines[:, :1]).all(axis=(1, 2))
+        for colour in lines[uniform, 0]:
+            key = tuple(int(v) for v in colour)
+            if key != background:
+                found[key] = found.get(key, 0) + 1
+    if not found:
+        raise ValueError("no lines between tiles in the image")
+    return max(found, key=found.get)
 
 
 def panes(image: np.ndarray, colour: tuple[int, int, int], box: Pane, min_px: int = 12) -> list[Pane]:
@@ -216,7 +246,8 @@ def panes(image: np.ndarray, colour: tuple[int, int, int], box: Pane, min_px: in
     region = image[box.y0:box.y1, box.x0:box.x1]
     on = (region == np.asarray(colour, dtype=image.dtype)).all(axis=2)  # (h, w)
     for axis in (1, 0):  # columns first, then rows
-        full = on.all(axis=0) if axis == 1 else on.all(axis=1)
+        # A line all of the colour, but for a pixel or two where a neighbour's edge overlaps it.
+        full = (on.mean(axis=0) if axis == 1 else on.mean(axis=1)) >= LINE_FRACTION
         cuts = np.flatnonzero(full)
         if not len(cuts):
             continue
@@ -235,3 +266,40 @@ def panes(image: np.ndarray, colour: tuple[int, int, int], box: Pane, min_px: in
             out += panes(image, colour, child, min_px)
         return out
     return [box]
+
+
+def viewport(image: np.ndarray, colour: tuple[int, int, int]) -> tuple[Pane | None, Pane]:
+    """(the tab bar, if the layout opens with one; the tiles below it): the tiles start at the first row
+    below the viewer's top bar that holds the separator colour (a tab bar has none)."""
+    height, width = image.shape[:2]
+    hits = (image[TOP_BAR_PX:] == np.asarray(colour, dtype=image.dtype)).all(axis=2).any(axis=1)
+    top = TOP_BAR_PX + int(np.argmax(hits))
+    bar = Pane(0, TOP_BAR_PX, width, top) if top - TOP_BAR_PX >= 12 else None
+    return bar, Pane(0, top if bar is not None else TOP_BAR_PX, width, height)
+
+
+def tab_centres(image: np.ndarray, bar: Pane, gap_px: int = 14) -> list[tuple[float, float]]:
+    """The centres of the tab labels in the tab bar `bar`, left to right: runs of columns that differ from
+    the bar's background, split where `gap_px` columns in a row do not (a tab's icon and label sit closer)."""
+    strip = image[bar.y0:bar.y1, bar.x0:bar.x1].astype(np.int16)
+    background = np.median(strip.reshape(-1, 3), axis=0)
+    ink = (np.abs(strip - background).max(axis=2) > 40).any(axis=0)  # (w,) columns with something drawn
+    centres, start, last = [], None, None
+    for x in np.flatnonzero(ink).tolist():
+        if start is None:
+            start = last = x
+        elif x - last > gap_px:
+            centres.append((bar.x0 + (start + last) / 2, (bar.y0 + bar.y1) / 2))
+            start = last = x
+        else:
+            last = x
+    if start is not None:
+        centres.append((bar.x0 + (start + last) / 2, (bar.y0 + bar.y1) / 2))
+    return centres
+
+
+def blank(image: np.ndarray, pane: Pane, title_px: int = 26) -> bool:
+    """Whether `pane` shows nothing below its title bar: at most two colours there (a view's background and
+    an axis or frame line)."""
+    body = image[pane.y0 + title_px:pane.y1, pane.x0:pane.x1].reshape(-1, 3)
+    return len(np.unique(body[:: max(len(body) // 50000, 1)], axis=0)) <= 2
