@@ -13,6 +13,9 @@ How, and why so (rerun-sdk 0.41):
 - a `#when=` fragment in the URL does not select a time: the blueprints open at the latest step themselves
   (`play_state="following"`).
 
+`python -m tests.viz.browser OUT_DIR` writes the pictures of the README and docs/ from a longer drive and
+training: viewer_live.png (dark theme), viewer_live_light.png, viewer_train.png (the validation sequence).
+
 The viewer draws everything into one canvas. `panes` finds the views in a screenshot by the 1-pixel lines
 that egui_tiles draws between tiles, so a test can count the views drawn and check that none is blank.
 """
@@ -45,6 +48,7 @@ VIEWPORT = {"width": 1600, "height": 1000}  # the viewer's titles must be readab
 LOAD_TIMEOUT_S = 240.0  # the first load compiles the viewer's wasm: ~40 s on 2 busy cores
 SETTLE_S = 0.5  # between looks after a click
 STEADY_GAP_S = 1.0  # between the two screenshots that must be equal
+CLICKED_FRACTION = 0.05  # of the page's pixels that change when a tab opens (a hover changes ~0.2%)
 TOP_BAR_PX = 40  # the viewer's own top bar, above the viewport
 LINE_FRACTION = 0.99  # of a line's pixels in the separator colour, for it to cut
 
@@ -145,16 +149,20 @@ class Browser:
             Path(path).write_bytes(png)
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
 
-    def click(self, x: float, y: float, timeout_s: float = 60.0) -> None:
-        """Click at (x, y) and wait until the page shows something else (a busy viewer answers late)."""
-        before = self.screenshot()
-        self.page.mouse.click(x, y)
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
+    def click(self, x: float, y: float, tries: int = 5, wait_s: float = 12.0) -> None:
+        """Click at (x, y) until the page changes in more than a hover's few pixels (a tab opens): a viewer
+        busy drawing sometimes drops a click, and clicking a tab again is harmless."""
+        before = self.steady()
+        for _ in range(tries):
+            self.page.mouse.move(x, y)
             time.sleep(SETTLE_S)
-            if not np.array_equal(self.screenshot(), before):
-                return
-        raise RuntimeError(f"a click at ({x:.0f}, {y:.0f}) changed nothing within {timeout_s:.0f} s")
+            self.page.mouse.click(x, y)
+            deadline = time.monotonic() + wait_s
+            while time.monotonic() < deadline:
+                time.sleep(SETTLE_S)
+                if (self.screenshot() != before).any(axis=2).mean() > CLICKED_FRACTION:
+                    return
+        raise RuntimeError(f"{tries} clicks at ({x:.0f}, {y:.0f}) changed nothing")
 
 
 @contextmanager
@@ -303,3 +311,63 @@ def blank(image: np.ndarray, pane: Pane, title_px: int = 26) -> bool:
     an axis or frame line)."""
     body = image[pane.y0 + title_px:pane.y1, pane.x0:pane.x1].reshape(-1, 3)
     return len(np.unique(body[:: max(len(body) // 50000, 1)], axis=0)) <= 2
+
+
+def title_room(image: np.ndarray, pane: Pane, icons: int = 3, title_px: int = 24, gap_px: int = 5) -> int:
+    """Pixels between the end of `pane`'s title and its `icons` buttons at the right of its title bar. egui
+    shortens a title that does not fit with an ellipsis right up to the buttons, so a few pixels mean a
+    title cut short."""
+    strip = image[pane.y0 + 3:pane.y0 + title_px - 3, pane.x0:pane.x1].astype(np.int16)
+    background = np.median(strip.reshape(-1, 3), axis=0)
+    ink = np.flatnonzero((np.abs(strip - background).max(axis=2) > 40).any(axis=0))
+    runs = np.split(ink, np.flatnonzero(np.diff(ink) > gap_px) + 1) if len(ink) else []
+    if len(runs) <= icons:
+        return 0
+    return int(runs[-icons][0] - runs[-icons - 1][-1])
+
+
+def recordings(root: Path, live_steps: int = 200, train_steps: int = 20) -> None:
+    """root/live/live.rrd (the shipped model on the junction track) and root/train/train.rrd (MT-AFA-PredNet
+    briefly trained on a small dataset, with two validation sequences logged)."""
+    from collect.config import CollectConfig
+    from collect.runner import run as collect
+    from live.cli import run as run_live
+    from live.config import LiveConfig
+    from train.config import TrainConfig
+    from train.trainer import run as train
+
+    data = str(root / "data.zarr")
+    collect(CollectConfig(out=data, variants="base,junction", episodes=2, steps=max(120, train_steps), workers=0,
+                          progress=False))
+    train(TrainConfig(data=data, out=root / "train", steps=train_steps, eval_every=max(train_steps // 2, 1),
+                      log_every=max(train_steps // 2, 1), threads=1, progress=False))
+    run_live(LiveConfig(out=root / "live", track="junction", steps=live_steps, progress=False))
+
+
+def main(argv: list[str] | None = None) -> int:
+    out = Path((sys.argv[1:] if argv is None else argv)[0])
+    problem = why_not()
+    if problem is not None:
+        print(f"tests.viz.browser: {problem}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="linetracer-pictures-") as tmp:
+        root = Path(tmp)
+        recordings(root, live_steps=1500, train_steps=300)
+        with browser(root) as page:
+            page.open("live/live.rrd", "dark")
+            page.steady(out / "viewer_live.png")
+            page.theme("light")
+            page.steady(out / "viewer_live_light.png")
+            page.theme("dark")
+            page.open("train/train.rrd", "dark")
+            image = page.steady()
+            bar, _ = viewport(image, separator_colour(image[TOP_BAR_PX:]))
+            page.click(*tab_centres(image, bar)[1])  # the validation sequence
+            page.steady(out / "viewer_train.png")
+    print(f"wrote {out}/viewer_live.png, viewer_live_light.png, viewer_train.png")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -13,6 +13,10 @@ import rerun.blueprint as rrb
 
 from tests.viz import browser as web
 
+# Pixels between a view's title and its buttons: egui's ellipsis leaves 6 (measured on the live layout's
+# camera titles cut to "Frame ?" at 1600 x 1000); a title that fits, tens.
+TITLE_ROOM_PX = 12
+
 reason = web.why_not()
 pytestmark = pytest.mark.skipif(reason is not None, reason=reason or "")
 
@@ -22,23 +26,6 @@ def views(container) -> list:
     if isinstance(container, rrb.View):
         return [container]
     return [v for part in container.contents for v in views(part)]
-
-
-def _recordings(root: Path) -> None:
-    """root/live/live.rrd (the shipped model on the junction track) and root/train/train.rrd (MT-AFA-PredNet
-    briefly trained, with two validation sequences logged)."""
-    from collect.config import CollectConfig
-    from collect.runner import run as collect
-    from live.cli import run as run_live
-    from live.config import LiveConfig
-    from train.config import TrainConfig
-    from train.trainer import run as train
-
-    data = str(root / "data.zarr")
-    collect(CollectConfig(out=data, variants="base,junction", episodes=2, steps=120, workers=0, progress=False))
-    train(TrainConfig(data=data, out=root / "train", steps=20, eval_every=10, log_every=10, threads=1,
-                      progress=False))
-    run_live(LiveConfig(out=root / "live", track="junction", steps=200, progress=False))
 
 
 def _check_panes(page: web.Browser, path: Path, colour, expected: int, what: str,
@@ -55,6 +42,8 @@ def _check_panes(page: web.Browser, path: Path, colour, expected: int, what: str
             break
     assert len(tiles) == expected, f"{what}: {len(tiles)} panes drawn for {expected} views: {tiles} ({path})"
     assert not empty, f"{what}: blank panes {empty} ({path})"
+    cut = [p for p in tiles if web.title_room(image, p) < TITLE_ROOM_PX]
+    assert not cut, f"{what}: titles cut short (an ellipsis against the buttons) in {cut} ({path})"
     return image, tiles
 
 
@@ -63,7 +52,7 @@ def test_every_view_of_the_live_and_training_layouts_draws(tmp_path):
     from viz.live_view import live_blueprint
     from viz.training_view import training_blueprint
 
-    _recordings(tmp_path)
+    web.recordings(tmp_path)
     timings = {}
     with web.browser(tmp_path) as page:
         timings["live, first load (the wasm compiles)"] = page.open("live/live.rrd", "dark")
