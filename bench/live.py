@@ -34,7 +34,7 @@ from envs import ControllerPolicy, LineTracerEnv
 from live.cli import footprint_car
 from live.loop import LoopConfig, drive
 from live.config import LiveError
-from live.models import load_checkpoint_model, shipped_checkpoint
+from live.predictors import load_checkpoint_model, shipped_checkpoint
 from live.online import OnlineModel
 from model import ModelConfig, build_model
 from robot import ControllerConfig

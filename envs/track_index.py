@@ -63,10 +63,6 @@ class SegmentGrid:
         self._inv_cell = 1.0 / cell_m
         self._cells = self._file_segments(cell_m, reach_m)
 
-    @property
-    def segment_count(self) -> int:
-        return len(self._segments)
-
     def _file_segments(self, cell_m: float, reach_m: float) -> dict[int, tuple | None]:
         """Set up the grid; each cell's candidates are filed on its first lookup (`_file_cell`): the car
         visits a thin band of cells, and filing every cell of the track's box up front cost most of an

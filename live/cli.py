@@ -25,7 +25,7 @@ from envs import LineTracerEnv
 from live.config import LiveConfig, LiveError
 from live.gui import GuiOverlay
 from live.loop import LoopConfig, LoopResult, drive
-from live.models import check_image_shape, load_checkpoint_model, resolve_model
+from live.predictors import check_image_shape, load_checkpoint_model, resolve_model
 from live.online import OnlineModel
 from live.policy import load_policy
 from robot import SimConfig, TrackError, controller_config

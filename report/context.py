@@ -19,7 +19,7 @@ from collect.dataset import Dataset
 from report import analysis
 from train.internals import SequenceInternals
 from report.config import ReportConfig
-from train.evaluate import load_model
+from train.checkpoint import load_model
 
 HOLDS, FAILS, OPEN = "holds", "does not hold", "inconclusive"
 MIN_EFFECT = 0.01

@@ -24,7 +24,8 @@ from model import build_model
 from report.config import REPORT_VARIANTS, SECTION42_PRESET, TAU_PRESETS, TRAINED_MODELS, ReportConfig
 from train.checkpoint import load_checkpoint
 from train.config import TrainConfig
-from train.evaluate import evaluate_model, load_model
+from train.checkpoint import load_model
+from train.evaluate import evaluate_model
 from train.pipeline import QUICK_HORIZON, QUICK_ROLLOUT_EVERY, collect_dataset, train_all
 
 log = logging.getLogger(__name__)

@@ -248,12 +248,6 @@ class Simulator:
         lx, ly = self._com_xy
         return pos[0] - (c * lx - s * ly), pos[1] - (s * lx + c * ly), yaw, q
 
-    def read_camera(self) -> np.ndarray:
-        """The 8x12 binary frame, uint8 {0, 1}, row 0 = far edge, column 0 = the car's left."""
-        cam = self.config.camera
-        x, y, yaw, _ = self._planar_pose()
-        return self._probe_floor(x, y, yaw)[: cam.rows * cam.cols].reshape(cam.rows, cam.cols)
-
     def read_line_sensors(self) -> np.ndarray:
         """(3,) uint8: left, centre, right sensor over the line."""
         x, y, yaw, _ = self._planar_pose()

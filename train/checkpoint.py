@@ -15,6 +15,8 @@ from typing import Any
 
 import torch
 
+from model import ModelConfig, build_model
+
 FORMAT = "linetracer.checkpoint"
 VERSION = 1
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -72,3 +74,12 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
     if payload.get("version") != VERSION:
         raise CheckpointError(f"{path}: checkpoint version {payload.get('version')} (this linetracer reads {VERSION})")
     return payload
+
+
+def load_model(path: Path) -> tuple[torch.nn.Module, dict]:
+    """A model from a checkpoint, in eval mode, with the checkpoint payload."""
+    ckpt = load_checkpoint(path)
+    model = build_model(ckpt["model_name"], ModelConfig.from_dict(ckpt["model_config"]))
+    model.load_state_dict(ckpt["model_state"])
+    model.eval()
+    return model, ckpt

@@ -23,7 +23,7 @@ from commandline import run_command
 from model import ModelConfig, build_model
 from train.activity import layer_activity
 from train.internals import has_layers
-from train.checkpoint import load_checkpoint
+from train.checkpoint import load_model
 from train.scoring import ROLLOUT_FEEDS, FrameErrors, model_step, rollout
 from train.threads import resolve_threads
 from train.trainer import frames_to_tensor, validation_set
@@ -69,15 +69,6 @@ class EvalConfig:
             raise ValueError(f"--horizon and --rollout-every must be >= 1, got {self.horizon}, {self.rollout_every}")
         if self.threads < 0:
             raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
-
-
-def load_model(path: Path) -> tuple[torch.nn.Module, dict]:
-    """A model from a checkpoint, in eval mode, with the checkpoint payload."""
-    ckpt = load_checkpoint(path)
-    model = build_model(ckpt["model_name"], ModelConfig.from_dict(ckpt["model_config"]))
-    model.load_state_dict(ckpt["model_state"])
-    model.eval()
-    return model, ckpt
 
 
 @torch.no_grad()

@@ -95,7 +95,7 @@ def test_gui_overlay_is_not_built_without_gui(tmp_path, monkeypatch):
 
 
 def test_shipped_model_missing_is_a_clear_error(monkeypatch):
-    monkeypatch.setattr("live.models.SHIPPED_CHECKPOINT", ("model", "no-such-checkpoint.pt"))
+    monkeypatch.setattr("live.predictors.SHIPPED_CHECKPOINT", ("model", "no-such-checkpoint.pt"))
     with pytest.raises(LiveError, match="no shipped model"):
         shipped_checkpoint()
 

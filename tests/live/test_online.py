@@ -14,7 +14,8 @@ from live.online import LatencyHistogram, OnlineModel
 from model.interface import flatten_state, unflatten_state
 from model import ModelConfig, build_model
 from robot import ControllerConfig
-from train.evaluate import evaluate_model, load_model
+from train.checkpoint import load_model
+from train.evaluate import evaluate_model
 
 STEPS = 160
 

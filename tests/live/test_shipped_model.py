@@ -11,7 +11,7 @@ from collect.keys import IMAGE
 from envs import ControllerPolicy, LineTracerEnv
 from live import shipped_checkpoint
 from live.loop import LoopConfig, drive
-from live.models import resolve_model
+from live.predictors import resolve_model
 from live.online import OnlineModel
 
 STEPS = 48

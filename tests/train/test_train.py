@@ -10,7 +10,8 @@ from model import MODEL_NAMES
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.cli import main as train_main
 from train.config import TrainConfig
-from train.evaluate import EvalConfig, evaluate_model, load_model
+from train.checkpoint import load_model
+from train.evaluate import EvalConfig, evaluate_model
 from train.evaluate import run as evaluate
 from train.trainer import TrainingError, frames_to_tensor, run
 

@@ -10,7 +10,7 @@ import torch
 from live.config import LiveError
 from model import ModelConfig, build_model
 from train.checkpoint import CheckpointError
-from train.evaluate import load_model
+from train.checkpoint import load_model
 
 SHIPPED_PACKAGE = "assets"
 SHIPPED_CHECKPOINT = ("model", "checkpoint.pt")
