@@ -344,12 +344,94 @@ def recordings(root: Path, live_steps: int = 200, train_steps: int = 20) -> None
     run_live(LiveConfig(out=root / "live", track="junction", steps=live_steps, progress=False))
 
 
+def views(container) -> list:
+    """The views of a blueprint container, depth first."""
+    import rerun.blueprint as rrb
+
+    if isinstance(container, rrb.View):
+        return [container]
+    return [v for part in container.contents for v in views(part)]
+
+
+def _look(page: Browser, path: Path, colour, expected: int, patience_s: float = 60.0) -> tuple[np.ndarray, dict]:
+    """The page once its tiles (the time panel's strip aside) are as many panes as `expected` views, none
+    blank (or `patience_s` has passed: a view may still wait for its data), and what was found there."""
+    deadline = time.monotonic() + patience_s
+    while True:
+        image = page.steady(path)
+        _, box = viewport(image, colour)
+        tiles = [p for p in panes(image, colour, box) if p.height > 40]  # the time panel is a thin strip
+        empty = [p for p in tiles if blank(image, p)]
+        if (len(tiles) == expected and not empty) or time.monotonic() > deadline:
+            break
+    return image, {"screenshot": str(path), "views": expected, "panes": len(tiles),
+                   "blank": [repr(p) for p in empty],
+                   "title_room": [title_room(image, p) for p in tiles], "tiles": [repr(p) for p in tiles]}
+
+
+def check(root: Path) -> dict:
+    """Open root/live/live.rrd and root/train/train.rrd (see `recordings`) as the viewer test does and report
+    what was seen, per layout and tab, for the test to judge: panes against views, blank panes, each title's
+    room, the frame's greys in both themes, and the seconds each step took."""
+    from viz.images import FLOOR_GREY, LINE_GREY
+    from viz.live_view import live_blueprint
+    from viz.training_view import training_blueprint
+
+    found: dict = {"seconds": {}, "tabs": []}
+    t0 = time.monotonic()
+    with browser(root) as page:
+        found["seconds"]["live, first load (the wasm compiles)"] = page.open("live/live.rrd", "dark")
+        colour = separator_colour(page.steady()[TOP_BAR_PX:])
+        dark, found["live"] = _look(page, root / "live_dark.png", colour, len(views(live_blueprint(3, 3).root_container)))
+        found["greys"] = {}
+        _, box = viewport(dark, colour)
+        first = panes(dark, colour, box)[0]  # the camera frame, top left
+        for theme in ("dark", "light"):
+            image = dark
+            if theme == "light":
+                page.theme(theme)
+                image = page.steady(root / "live_light.png")
+            camera = image[first.y0:first.y1, first.x0:first.x1].reshape(-1, 3)
+            panel = np.median(image[TOP_BAR_PX:].reshape(-1, 3), axis=0)
+            found["greys"][theme] = {"panel": panel.tolist(), **{str(grey): int((camera == grey).all(axis=1).sum())
+                                                                for grey in (FLOOR_GREY, LINE_GREY)}}
+        found["seconds"]["live, both themes"] = time.monotonic() - t0
+        t1 = time.monotonic()
+        page.theme("dark")
+        page.open("train/train.rrd", "dark")
+        tabs = training_blueprint(3, 3).root_container.contents
+        for i, tab in enumerate(tabs):
+            if i:
+                page.click(*centres[i])
+            image, seen = _look(page, root / f"train_tab{i}.png", colour, len(views(tab)))
+            found["tabs"].append({"name": tab.name, **seen})
+            if not i:
+                bar, _ = viewport(image, colour)
+                centres = tab_centres(image, bar)
+                found["tab_labels"] = len(centres)
+                if len(centres) != len(tabs):
+                    break
+        found["seconds"]["train, every tab"] = time.monotonic() - t1
+        found["refused"] = sorted(set(page.refused))
+    return found
+
+
 def main(argv: list[str] | None = None) -> int:
-    out = Path((sys.argv[1:] if argv is None else argv)[0])
+    """`python -m tests.viz.browser OUT_DIR`: the pictures; `--check DIR`: `recordings` and `check` in DIR,
+    the findings in DIR/found.json (what the viewer test starts in the background)."""
+    import json
+
+    args = list(sys.argv[1:] if argv is None else argv)
     problem = why_not()
     if problem is not None:
         print(f"tests.viz.browser: {problem}", file=sys.stderr)
         return 2
+    if args[0] == "--check":
+        root = Path(args[1])
+        recordings(root)
+        (root / "found.json").write_text(json.dumps(check(root), indent=1))
+        return 0
+    out = Path(args[0])
     out.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="linetracer-pictures-") as tmp:
         root = Path(tmp)
