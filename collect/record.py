@@ -22,6 +22,7 @@ from collect import keys
 from collect.config import NO_TRACK_SEED, EpisodeTask
 from collect.tracks import track_facts
 from envs import ControllerPolicy, LineTracerEnv, run_episode
+from commandline import interrupts_held
 from robot import BRANCHES, controller_config
 
 log = logging.getLogger(__name__)
@@ -88,12 +89,17 @@ def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
     key = _env_key(task)
     if key not in _ENVS:
         settings = dict(start=task.start, lost_line_timeout_s=task.lost_line_timeout_s)
-        if task.track_file:
-            env = _json_track_env(task, settings)
-        elif task.family is not None:
-            env = LineTracerEnv(track=task.variant, family=task.family, **settings)
-        else:
-            env = LineTracerEnv(track=task.variant, **settings)
+        # The first reset connects the env's physics client. Recording in the command's own process
+        # (--workers 0), Ctrl-C there would leave pybullet's client half made, and its finaliser would print
+        # a traceback as the command exits: the env is built whole, then the interrupt is raised.
+        with interrupts_held():
+            if task.track_file:
+                env = _json_track_env(task, settings)
+            elif task.family is not None:
+                env = LineTracerEnv(track=task.variant, family=task.family, **settings)
+            else:
+                env = LineTracerEnv(track=task.variant, **settings)
+            env.reset(seed=0, options={"track_seed": task.track_seed} if task.track_seed != NO_TRACK_SEED else None)
         _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed, config=controller_config(task.explore))
     return _ENVS[key]
 
@@ -119,8 +125,7 @@ def warm_up(tasks: list[EpisodeTask]) -> None:
     # random, procedural: a track per episode, built at its reset
     for task in {_env_key(t): t for t in tasks if t.track_seed == NO_TRACK_SEED}.values():
         try:
-            env, _ = _env_for(task)
-            env.reset(seed=0)
+            _env_for(task)  # builds the env and resets it once
         except Exception as err:
             log.debug("warm-up of %s failed (%s); its first episode will build it", task.variant, err)
 

@@ -19,8 +19,6 @@ import itertools
 import logging
 import multiprocessing
 import os
-import signal
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -36,6 +34,7 @@ from collect.keys import DatasetError
 from collect.record import EpisodeRecord, start_worker
 from collect.store import as_location, is_vacant, remove_dataset
 from collect.writer import StoreWriter
+from commandline import interrupts_held
 
 log = logging.getLogger(__name__)
 
@@ -62,27 +61,6 @@ class CollectInterrupted(KeyboardInterrupt):
     def __init__(self, path, committed: int, planned: int) -> None:
         super().__init__(f"{committed} of {planned} episodes committed to {path}")
         self.path, self.committed, self.planned = path, committed, planned
-
-
-@contextlib.contextmanager
-def interrupts_held():
-    """Ctrl-C held back until the block is done, then raised. A commit is many zarr writes made on other
-    threads (`collect.store.for_each_array`, zarr's event loop), which go on after the main thread is
-    interrupted: the writer cutting its arrays back meanwhile (as closing it does), or after the commit
-    record has landed, would break the store. Outside the main thread, or under a SIGINT handler of the
-    caller's own, the block runs as it is."""
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
-        yield
-        return
-    held = []
-    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-    if held:
-        raise KeyboardInterrupt
 
 
 def initial_vocab() -> dict[str, list[str]]:

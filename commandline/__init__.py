@@ -11,8 +11,8 @@ the standard library only; every package may import it, it imports no other proj
 """
 
 from commandline.command import (EXIT_FAILURE, EXIT_INTERRUPTED, EXIT_OK, EXIT_USAGE, FAILURES, USAGE_ERRORS,
-                                 command_line, fail, parse, run_command)
+                                 command_line, fail, interrupts_held, parse, run_command)
 from commandline.flags import SINK_KINDS, RerunFlag, rerun_words, viewer_url
 
 __all__ = ["EXIT_FAILURE", "EXIT_INTERRUPTED", "EXIT_OK", "EXIT_USAGE", "FAILURES", "SINK_KINDS", "USAGE_ERRORS",
-           "RerunFlag", "command_line", "fail", "parse", "rerun_words", "run_command", "viewer_url"]
+           "RerunFlag", "command_line", "fail", "interrupts_held", "parse", "rerun_words", "run_command", "viewer_url"]

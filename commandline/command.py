@@ -20,9 +20,12 @@ to the release these tests ran on.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import shlex
+import signal
 import sys
+import threading
 import typing
 from collections.abc import Callable, Sequence
 from typing import TypeVar
@@ -157,3 +160,23 @@ def _words(value, markers: tuple) -> list[str]:
     if RERUN_SPEC in markers:
         return str(value).split()
     return [str(value)]
+
+
+@contextlib.contextmanager
+def interrupts_held():
+    """Ctrl-C held back until the block is done, then raised: for work that an interrupt must not cut in
+    two (a dataset's commit, whose writes go on in other threads after the main thread is interrupted; an
+    object whose constructor an interrupt would leave half made). Outside the main thread, or under a SIGINT
+    handler of the caller's own, the block runs as it is."""
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+        yield
+        return
+    held = []
+    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if held:
+        raise KeyboardInterrupt

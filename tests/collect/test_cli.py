@@ -154,7 +154,7 @@ def test_ctrl_c_exits_130_says_what_is_committed_ends_the_workers_and_the_same_c
 
 
 def test_ctrl_c_during_a_commit_is_raised_after_it():
-    from collect.runner import interrupts_held
+    from commandline import interrupts_held
 
     steps = []
     with pytest.raises(KeyboardInterrupt):
@@ -266,10 +266,11 @@ def _committed(path: Path) -> int:
         return 0
 
 
-@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("workers", [0, 1, 2])
 def test_ctrl_c_to_the_process_group_is_one_line_whatever_the_workers(tmp_path, workers):
     """SIGINT to the whole process group, as a terminal sends it, while episodes are in flight: exit 130 and
-    the one line, never a traceback (the pool's thread once failed on futures cancelled from outside it)."""
+    the one line, never a traceback (the pool's thread once failed on futures cancelled from outside it; in
+    the command's own process, an env's physics client once stayed half made)."""
     path = tmp_path / "sigint.zarr"
     cmd = [sys.executable, "-m", "collect.cli", "--out", str(path), "--variants", "base,junction,random",
            "--episodes", "4", "--steps", "400", "--workers", str(workers), "--no-progress", "--commit-interval-s", "0"]
