@@ -3,7 +3,7 @@ the standard library only; every package may import it, it imports no other proj
 
 | module | what |
 |---|---|
-| `command` | parse (tyro) -> validate (the config's `__post_init__`) -> run -> at most one line on error; the exit codes; `command_line`, the command that rebuilds a config |
+| `command` | parse (tyro) -> validate (the config's `__post_init__`) -> run -> at most one line on error; the exit codes; `command_line`, the command that rebuilds a config; `interrupts_held`, Ctrl-C held back over work it must not cut |
 | `flags` | the flag types shared by several commands (`RerunFlag`) |
 
     def main(argv=None) -> int:
