@@ -19,8 +19,6 @@ import itertools
 import logging
 import multiprocessing
 import os
-import signal
-import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
@@ -36,6 +34,7 @@ from collect.keys import DatasetError
 from collect.record import EpisodeRecord, start_worker
 from collect.store import as_location, is_vacant, remove_dataset
 from collect.writer import StoreWriter
+from commandline import interrupts_held
 
 log = logging.getLogger(__name__)
 
@@ -62,27 +61,6 @@ class CollectInterrupted(KeyboardInterrupt):
     def __init__(self, path, committed: int, planned: int) -> None:
         super().__init__(f"{committed} of {planned} episodes committed to {path}")
         self.path, self.committed, self.planned = path, committed, planned
-
-
-@contextlib.contextmanager
-def interrupts_held():
-    """Ctrl-C held back until the block is done, then raised. A commit is many zarr writes made on other
-    threads (`collect.store.for_each_array`, zarr's event loop), which go on after the main thread is
-    interrupted: the writer cutting its arrays back meanwhile (as closing it does), or after the commit
-    record has landed, would break the store. Outside the main thread, or under a SIGINT handler of the
-    caller's own, the block runs as it is."""
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
-        yield
-        return
-    held = []
-    signal.signal(signal.SIGINT, lambda signum, frame: held.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-    if held:
-        raise KeyboardInterrupt
 
 
 def initial_vocab() -> dict[str, list[str]]:
@@ -171,8 +149,10 @@ def record_batches(tasks: list[EpisodeTask], workers: int, recorder: Recorder, b
                 batch.append(pending.popleft().result())
             yield batch  # a failed episode behind these raises next round, after they are committed
     finally:
-        for future in pending:
-            future.cancel()
+        # The futures still pending are cancelled by the pool's own thread (shutdown's cancel_futures; the
+        # shared pool's in `_record`), never here: one cancelled from this thread stays among the pool's work
+        # items, and when Ctrl-C ends the workers, the pool marks every item failed, and fails itself
+        # (InvalidStateError) on the cancelled one, with a traceback.
         if own:
             # Not waiting: the workers exit (closing their physics clients) while the writer commits.
             pool.shutdown(wait=False, cancel_futures=True)

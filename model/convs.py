@@ -33,29 +33,26 @@ def _unrolled_index(in_shape: tuple[int, int], out_shape: tuple[int, int], in_ch
     a transposed one (kernel = stride, no padding, weight (C, O, k, k)) writes output (s y + ky, s x + kx) from
     input (y, x)."""
     (hi, wi), (ho, wo) = in_shape, out_shape
-    inputs, outputs = hi * wi, ho * wo
-    c = torch.arange(in_channels)[:, None]  # (C, 1)
-    o = torch.arange(out_channels)[None, :]  # (1, O)
-    entries, sources = [], []
-    for ky in range(kernel):
-        for kx in range(kernel):
-            for yo in range(ho):
-                for xo in range(wo):
-                    if transposed:
-                        if yo % stride != ky or xo % stride != kx:
-                            continue
-                        yi, xi = yo // stride, xo // stride
-                        source = ((c * out_channels + o) * kernel + ky) * kernel + kx  # weight (C, O, k, k)
-                    else:
-                        yi, xi = yo + ky - padding, xo + kx - padding
-                        if not (0 <= yi < hi and 0 <= xi < wi):
-                            continue
-                        source = ((o * in_channels + c) * kernel + ky) * kernel + kx  # weight (O, C, k, k)
-                    row = c * inputs + yi * wi + xi  # (C, 1)
-                    col = o * outputs + yo * wo + xo  # (1, O)
-                    entries.append((row * (out_channels * outputs) + col).reshape(-1))
-                    sources.append(source.reshape(-1))
-    return torch.cat(entries), torch.cat(sources)
+    ky, kx, yo, xo = (g.reshape(-1) for g in torch.meshgrid(
+        torch.arange(kernel), torch.arange(kernel), torch.arange(ho), torch.arange(wo), indexing="ij"))
+    if transposed:
+        valid = (yo % stride == ky) & (xo % stride == kx)
+        yi, xi = yo // stride, xo // stride
+    else:
+        yi, xi = yo + ky - padding, xo + kx - padding
+        valid = (yi >= 0) & (yi < hi) & (xi >= 0) & (xi < wi)
+    ky, kx, yo, xo, yi, xi = (v[valid] for v in (ky, kx, yo, xo, yi, xi))  # (V,) one per tap and output place
+    c = torch.arange(in_channels)[None, :, None]  # (1, C, 1)
+    o = torch.arange(out_channels)[None, None, :]  # (1, 1, O)
+    row = c * (hi * wi) + (yi * wi + xi)[:, None, None]  # (V, C, 1)
+    col = o * (ho * wo) + (yo * wo + xo)[:, None, None]  # (V, 1, O)
+    tap = (ky * kernel + kx)[:, None, None]
+    if transposed:  # weight (C, O, k, k)
+        source = (c * out_channels + o) * kernel * kernel + tap
+    else:  # weight (O, C, k, k)
+        source = (o * in_channels + c) * kernel * kernel + tap
+    entries = row * (out_channels * ho * wo) + col  # (V, C, O)
+    return entries.reshape(-1), source.expand_as(entries).reshape(-1)
 
 
 def _buffer(memory_format: torch.memory_format, steps: int, batch: int, channels: int, shape: tuple[int, int],

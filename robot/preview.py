@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from robot.command import run_command
+from commandline import run_command
 from robot.cue import CueDelayConfig, check_layout
 from robot.family import FamilyConfig, turn_radii_m
 from robot.floor import write_png

@@ -1,5 +1,5 @@
 """Is every layer of a PredNet-family model alive? Two numbers per layer over held-out sequences, from the
-model's step API (the online computation):
+model's trace (`MTAFAPredNet.trace`, what the step API computes step after step):
 
 - `temporal_std`: the standard deviation over time of the mixed representation R_l (Eq 10), per episode,
   channel and position, averaged; and its ratio to layer 1's. A layer whose R_l does not move carries no
@@ -13,15 +13,8 @@ from __future__ import annotations
 
 import torch
 
-from model import MTAFAPredNet
-
 # A channel whose temporal range stays below this everywhere counts as constant.
 CONSTANT_RANGE = 1e-6
-
-
-def has_layers(model: torch.nn.Module) -> bool:
-    """Whether the model exposes R_l and X_l in its internals (the PredNet family)."""
-    return isinstance(model, MTAFAPredNet)
 
 
 @torch.no_grad()

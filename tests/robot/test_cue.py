@@ -10,7 +10,6 @@ from robot import (SEEDED_TRACK_NAMES, TRACK_NAMES, LineFollower, SimConfig, Sim
                    controller_config, load_track_json, make_track, rasterize, resolve_track)
 from robot.cue import (CUE_OU_TURN_STD_RAD_S, CueDelayConfig, check_layout, cue_controller_config, cue_sides,
                        draw_sides, pair_delays, pair_ids, twin, with_sides)
-from robot.drive import _as_env_action
 from robot.marks import Mark, point_at
 from robot.track import rasterize_mark_ids
 from robot.view import FloorView, mark_facts
@@ -19,7 +18,7 @@ CFG = CueDelayConfig()
 
 
 def _drive(track, steps: int, controller, seed: int = 0):
-    """(commands (T, 2), poses (T, 3), frames (T, 8, 12), line sensors (T, 3)) of a drive as the env does it."""
+    """(commands (T, 2), poses (T, 3), frames (T, 8, 12), line sensors (T, 3)) of a drive of the simulator."""
     sim = Simulator(track)
     ctl = LineFollower(controller, seed=seed)
     commands, poses, frames, sensors = [], [], [], []
@@ -31,7 +30,7 @@ def _drive(track, steps: int, controller, seed: int = 0):
             poses.append(obs.pose)
             frames.append(obs.image)
             sensors.append(obs.line_sensors)
-            sim.step(_as_env_action(cmd, sim.config.car.max_wheel_vel_rad_s))
+            sim.step(cmd)
             obs = sim.observe()
     finally:
         sim.close()

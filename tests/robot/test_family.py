@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from robot import FamilyConfig, LineFollower, Simulator, Track, TrackError, make_track, procedural_track, rasterize
-from robot.drive import drive
+from envs import ControllerPolicy, LineTracerEnv
+from envs.episode import run_episode
 from robot.family import CLEARANCE_M, turn_radii_m
 from robot.track import Line
 
@@ -176,8 +177,13 @@ def test_controller_follows_concave_loops():
     for seed, dents in ((6, 2), (7, 1)):
         track = procedural_track(seed, FamilyConfig(**CONCAVE))
         assert track.drawn["concave_corners"] == dents
-        report = drive(track, 2500, seed)
-        assert report.laps >= 1 and report.line_losses == 0, (seed, report.lines())
+        env = LineTracerEnv(track="procedural", track_seed=seed, family=FamilyConfig(**CONCAVE),
+                            lost_line_timeout_s=math.inf)
+        try:
+            episode = run_episode(env, ControllerPolicy(env, seed=seed), 2500, seed=seed)
+        finally:
+            env.close()
+        assert episode.laps >= 1 and episode.line_losses == 0, (seed, episode)
 
 
 def test_too_large_track_is_a_one_line_error():
