@@ -48,8 +48,11 @@ class TrainConfig:
     unit_norm_targets: str = ""
     """Override: on (the target convolutions' filters at unit norm, the default, model/config.py
     unit_norm_targets) or off; empty: the preset's."""
-    batch: int = 16
-    """Sequences (streams or windows) per batch."""
+    batch: int = 32
+    """Sequences (streams or windows) per batch. 32 reached a validation error soonest in CPU time on the
+    recipe's data (assets/model/RECIPE.md, runs 16-21): at equal frames as good as 16 (0.00870 both after
+    1.5 M frames) at 1.4x the frames per second of model/fused.py; 64 runs another 1.2x faster but levels
+    off higher (0.00877-0.00894 after 2-3 M frames)."""
     window: int = 12
     """Frames per chunk (--sampling streams: consecutive chunks of an episode share one frame) or per
     independent window (--sampling windows, whose first frame is never scored)."""
@@ -63,8 +66,9 @@ class TrainConfig:
     between them (truncated backpropagation through time; the zero state only at an episode start), as the
     model runs in evaluation and online; windows: independent random windows, each from the zero state.
     The runs behind the default are in assets/model/RECIPE.md."""
-    lr: float = 1e-2
-    """Adam learning rate (the peak, with --lr-schedule cosine)."""
+    lr: float = 1.4e-2
+    """Adam learning rate (the peak, with --lr-schedule cosine): 1e-2 at batch 16 scaled by the square root of
+    the batch (RECIPE.md: at batch 64, 2e-2 and 1e-2 ended within noise, 3e-2 worse)."""
     lr_schedule: str = "cosine"
     """cosine: the learning rate falls from --lr to a tenth of it along a half cosine over --steps (the
     schedule follows --steps, also when a resumed run grows it); constant: --lr throughout."""
@@ -82,6 +86,10 @@ class TrainConfig:
     """Steps between validation sequences logged to Rerun with the model's internals (0: none)."""
     rerun: RerunFlag = "file"
     """Rerun sink: file (RUN_DIR/train.rrd), spawn (open a viewer), 'connect ADDR', or none."""
+    init_from: str = ""
+    """Start from the weights of this run directory or checkpoint (a warm start) instead of random ones: every
+    parameter of the same name and shape is copied; the others (a learned time constant the source lacks,
+    say) start as a fresh model's. The optimiser, schedule and data start afresh. Empty: random weights."""
     resume: bool = False
     """Continue the run in --out from its checkpoint (same config; --steps may grow)."""
     threads: int = 0

@@ -341,6 +341,8 @@ def _start(cfg: TrainConfig, world: World, device: torch.device) -> _Run:
                split=dataset.split(cfg.val_fraction, cfg.seed, by=cfg.split,
                                    val_variants=list(cfg.val_variants) if cfg.split == "variant" and cfg.val_variants
                                    else None))
+    if ckpt is None and cfg.init_from:
+        _warm_start(model, Path(cfg.init_from))
     if ckpt is not None:
         if tuple(ckpt["dataset"]["image_shape"]) != image_shape:
             raise CheckpointError(f"{ckpt_path}: checkpoint frames {ckpt['dataset']['image_shape']} != dataset {list(image_shape)}")
@@ -354,6 +356,22 @@ def _start(cfg: TrainConfig, world: World, device: torch.device) -> _Run:
         run.step = int(ckpt["step"])
         log.info("resuming %s at step %d", ckpt_path, run.step)
     return run
+
+
+def _warm_start(model: torch.nn.Module, source: Path) -> None:
+    """--init-from: copy every parameter of the same name and shape from `source`'s checkpoint; a source with
+    none in common is another model, a one-line error."""
+    ckpt = load_checkpoint(source)
+    own = model.state_dict()
+    shared = {k: v for k, v in ckpt["model_state"].items() if k in own and own[k].shape == v.shape}
+    if not shared:
+        raise CheckpointError(f"{source}: --init-from shares no parameter with a {model.name} "
+                              f"(it holds a {ckpt.get('model_name', 'model')})")
+    own.update(shared)
+    model.load_state_dict(own)
+    left = sorted(set(own) - set(shared))
+    log.info("warm start from %s: %d tensors copied%s", source, len(shared),
+             f", {', '.join(left)} as a fresh model's" if left else "")
 
 
 def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logger) -> dict:

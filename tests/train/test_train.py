@@ -195,3 +195,24 @@ def test_evaluation_refuses_a_held_out_split_of_another_dataset(tiny_dataset, tm
     report = evaluate(EvalConfig(checkpoint=tmp_path / "m", data=other, out=tmp_path / "e.json", episodes="all",
                                  horizon=3, threads=1))
     assert report["episodes"] == [0, 1]
+
+
+def test_a_warm_start_copies_the_shared_weights_and_leaves_the_rest_fresh(tmp_path):
+    """--init-from: a learned-tau network warm-started from a table1 one has its weights and its own time
+    constants (the source has none); a model that shares nothing is a one-line error."""
+    from model import PRESETS, build_model
+    from train.checkpoint import CheckpointError, save_checkpoint
+    from train.trainer import _warm_start
+
+    torch.manual_seed(1)
+    source = build_model("mtafa", PRESETS["table1"])
+    save_checkpoint(tmp_path / "checkpoint.pt", {"model_name": "mtafa", "model_state": source.state_dict()})
+    torch.manual_seed(2)
+    learned = build_model("mtafa", PRESETS["learned"])
+    fresh_taus = learned.taus
+    _warm_start(learned, tmp_path)
+    for name, value in source.state_dict().items():
+        assert torch.equal(learned.state_dict()[name], value), name
+    assert learned.taus == fresh_taus
+    with pytest.raises(CheckpointError, match="shares no parameter"):
+        _warm_start(build_model("lstm", PRESETS["table1"]), tmp_path)
