@@ -23,6 +23,8 @@ _CL = torch.channels_last
 
 # An unrolled matrix up to this many entries (0.5 MB of float32) is cheaper than the library call.
 MAX_UNROLLED_ENTRIES = 1 << 17
+# Up to this batch (the online step) a kernel convolution runs in NCHW.
+SMALL_BATCH = 4
 
 
 @functools.lru_cache(maxsize=None)
@@ -147,7 +149,10 @@ class KernelConv:
         return _buffer(self.memory_format, steps, batch, channels, self.shape, like)
 
     def raw(self, x: torch.Tensor) -> torch.Tensor:
-        """The output in the kernel's channels-last memory (an elementwise op on it is as fast, then convert)."""
+        """The output in the kernel's channels-last memory (an elementwise op on it is as fast, then convert);
+        NCHW at a batch of a few (the online step), where the layout's conversions cost more than they save."""
+        if x.shape[0] <= SMALL_BATCH:
+            return F.conv2d(x, self.forward_weight.contiguous(), self.forward_bias, padding=self.padding)
         return F.conv2d(x.contiguous(memory_format=_CL), self.forward_weight, self.forward_bias, padding=self.padding)
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:

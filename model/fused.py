@@ -91,8 +91,14 @@ def _candidate_scale(channels: int, like: torch.Tensor) -> torch.Tensor:
     # step folds it into a constant
 
 
+# Below this many elements (the online step's batch of 1) one call of torch's tanh costs less than four calls.
+_SMALL = 4096
+
+
 def _tanh(x: torch.Tensor) -> torch.Tensor:
     """tanh(x) = 2 sigmoid(2 x) - 1: a third of torch.tanh's time on a CPU core, equal to float rounding."""
+    if x.numel() < _SMALL:
+        return x.tanh()
     return torch.mul(x, 2).sigmoid_().mul_(2).sub_(1)
 
 

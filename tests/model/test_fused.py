@@ -105,7 +105,8 @@ def test_no_grad_forward_equals_the_graph_forward_and_trace_equals_steps():
     with torch.no_grad():
         plain = model(frames, actions)
     graph = model(frames, actions)
-    assert torch.equal(plain.predictions, graph.predictions) and torch.equal(plain.loss, graph.loss.detach())
+    torch.testing.assert_close(plain.predictions, graph.predictions.detach(), rtol=0, atol=1e-6)
+    torch.testing.assert_close(plain.loss, graph.loss.detach(), rtol=1e-6, atol=0)
     mixed, targets = model.trace(frames, actions)
     state = model.init_state(2)
     with torch.no_grad():
