@@ -17,11 +17,14 @@ _EXPORTS = {
     "Dataset": "collect.dataset",
     "DatasetError": "collect.keys",
     "EpisodeRecord": "collect.record",
+    "ProbeEvent": "collect.twins",
+    "TwinArrays": "collect.twins",
     "Windows": "collect.dataset",
     "format_summary": "collect.inspect",
     "open_dataset": "collect.dataset",
     "run": "collect.runner",
     "summarize": "collect.inspect",
+    "twin_arrays": "collect.twins",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -29,7 +29,9 @@ import numpy as np
 
 from collect.keys import DatasetError
 from collect.tracks import read_track_file, variant_name
+from collect.twins import TWIN_VARIANT
 from robot import SEEDED_TRACK_NAMES, TRACK_NAMES, ControllerConfig, FamilyConfig, SimConfig, controller_config
+from robot.cue import CueDelayConfig, cue_controller_config
 from robot.tracks import is_track_file
 
 DEFAULT_VARIANTS = "base,variant1,variant2,variant3,junction"
@@ -53,8 +55,9 @@ class CollectConfig:
     at a time there, see collect/writer.py); created if missing, resumed if it holds this config."""
     variants: str = DEFAULT_VARIANTS
     """Comma-separated track variants, from: base, variant1, variant2, variant3, junction, random,
-    procedural, and .json track files (robot.Track.to_dict layout; a file is the variant named by its stem,
-    its JSON is stored in the dataset config)."""
+    procedural, cue_delay, and .json track files (robot.Track.to_dict layout; a file is the variant named by
+    its stem, its JSON is stored in the dataset config). A store created with cue_delay records twin drives
+    (see collect/twins.py)."""
     episodes: int = 4
     """Episodes per listed variant."""
     steps: int = 1000
@@ -78,7 +81,8 @@ class CollectConfig:
     start: Literal["default", "random"] = "default"
     """Where the car starts: the track's start pose, or a random pose on the line."""
     track_seed: int | None = None
-    """Track seed of the `random` and `procedural` variants; by default each of their episodes draws its own."""
+    """Track seed of the `random`, `procedural` and `cue_delay` variants; by default each of their episodes
+    draws its own."""
     family: FamilyConfig = FamilyConfig()
     """The line family the `procedural` variant draws its tracks from (robot.FamilyConfig): each range
     (lo, hi) is drawn uniformly per track, lo == hi fixes it, a probability 0 turns its feature off. Only
@@ -183,6 +187,10 @@ class CollectConfig:
             fields["family"] = self.family.to_dict()
         else:
             del fields["family"]
+        if TWIN_VARIANT in self.variant_names:
+            # Its pairs' layout and the controller it is driven with (robot.cue), which no flag changes.
+            fields["cue"] = CueDelayConfig().to_dict()
+            fields["cue_controller"] = asdict(cue_controller_config(self.explore))
         return _jsonable({
             **fields,
             "controller": asdict(self.controller_config()),

@@ -22,6 +22,7 @@ import numpy as np
 from collect import keys
 from collect.keys import DatasetError
 from collect.store import as_location, check_episode_ends, open_arrays, open_group, read_all_committed
+from collect.twins import ProbeEvent, probe_events
 
 
 def open_dataset(path: str | Path) -> Dataset:
@@ -96,6 +97,11 @@ class Dataset:
         return self.attrs["runs"]
 
     @property
+    def has_twins(self) -> bool:
+        """Whether the store records twin drives (its data holds `keys.TWIN_DATA_SPECS`, see collect/twins.py)."""
+        return keys.IMAGE_TWIN in self.data
+
+    @property
     def planned_episodes(self) -> int:
         return sum(run["num_episodes"] for run in self.runs)
 
@@ -123,7 +129,8 @@ class Dataset:
 
     def episode_info(self, i: int) -> dict:
         """Facts about episode `i`: variant, track, seeds, laps, line losses, run, start, length and the
-        track facts (line width, dashes, tightest turn, forks, crossings) where the store has them."""
+        track facts (line width, dashes, tightest turn, forks, crossings) and the cue sides where the store
+        has them."""
         i = self._check_episode(i)
         m, v = self.meta, self.vocab
         return {
@@ -140,7 +147,14 @@ class Dataset:
             "length": int(self.episode_ends[i] - self.episode_starts[i]),
             # What its track draws; absent from stores written before these keys existed.
             **{key: m[key][i].item() for key in keys.TRACK_FACT_SPECS if key in m},
+            # Its pairs' cue sides as a bit mask (collect.twins.cue_sides), in a store that records twins.
+            **({keys.CUE_SIDES: int(m[keys.CUE_SIDES][i])} if keys.CUE_SIDES in m else {}),
         }
+
+    def probe_events(self, i: int) -> list[ProbeEvent]:
+        """The probe onsets of episode `i` (`collect.twins.probe_events`): [] in a store without twins."""
+        i = self._check_episode(i)
+        return probe_events(self.episode(i), i) if self.has_twins else []
 
     def track_file(self, variant: str) -> dict:
         """The JSON object of a .json variant's track as it was recorded (`robot.Track.from_dict` builds

@@ -1,12 +1,15 @@
 """What a dataset holds, and `linetracer-inspect PATH [--json] [--verify]`, the command that prints it (as
 `linetracer-collect` does at the end): per variant, episodes, frames, laps completed, line losses, and
-the ranges of what its tracks draw (line width, dashes, tightest turn, forks, crossings), as a dict
-(`summarize`) and as text (`format_summary`).
+the ranges of what its tracks draw (line width, dashes, tightest turn, forks, crossings); whether it
+records twin drives and how many probe onsets of each delay they hold; as a dict (`summarize`) and as
+text (`format_summary`).
 
 `--verify` (`verify`) first reads every chunk of every array up to the commit, one chunk at a time, and
 checks what the layout says the values must be: frames and line sensors 0 or 1, finite numbers, episode
 and frame indices that agree with meta/episode_ends, times that start at 0 and rise, labels inside their
-vocabularies. A chunk that does not decode, or values that break a rule, name the episodes they belong to;
+vocabularies; in a store with twins, twin frames 0 or 1, mark ids and facts in their ranges, a frame's mark
+-1 exactly where its pixels see none, and twin frames that differ from the frames only at mark pixels.
+A chunk that does not decode, or values that break a rule, name the episodes they belong to;
 any is a `DatasetError` (exit 2). Without it, a chunk that decodes to wrong values is found only when
 training reads them."""
 
@@ -60,8 +63,21 @@ def summarize(ds: Dataset) -> dict:
              **{k: run["config"].get(k) for k in ("variants", "episodes", "steps", "seed")}}
             for run in ds.runs
         ],
+        "twins": _twin_summary(ds),
         "fingerprint": ds.fingerprint(),
     }
+
+
+def _twin_summary(ds: Dataset) -> dict | None:
+    """{"episodes": with a probe onset, "probe_events": {delay: count}} of a store with twins, else None."""
+    if not ds.has_twins:
+        return None
+    from collect.twins import events_per_delay
+
+    per_episode = [ds.probe_events(e) for e in range(ds.num_episodes)]
+    counts = events_per_delay(e for events in per_episode for e in events)
+    return {"episodes": sum(bool(events) for events in per_episode),
+            "probe_events": {str(d): n for d, n in counts.items()}}
 
 
 def _track_fact_ranges(ds: Dataset, sel: np.ndarray) -> dict:
@@ -104,7 +120,14 @@ def format_summary(summary: dict) -> str:
     state = ("complete" if summary["complete"]
              else f"incomplete: {summary['episodes']} of {summary['planned_episodes']} planned episodes")
     head = f"{summary['path']}: {summary['episodes']} episodes, {summary['frames']} frames ({state})"
-    return "\n".join([head, *lines, *_format_track_facts(summary), f"fingerprint {summary['fingerprint'][:16]}"])
+    twins = summary.get("twins")
+    if twins is None:
+        twin_line = "twins: none recorded"
+    else:
+        events = ", ".join(f"D={d}: {n}" for d, n in twins["probe_events"].items()) or "none"
+        twin_line = f"twins: recorded; probe onsets in {twins['episodes']} episodes, per delay (steps) {events}"
+    return "\n".join([head, *lines, *_format_track_facts(summary), twin_line,
+                      f"fingerprint {summary['fingerprint'][:16]}"])
 
 
 def _format_track_facts(summary: dict) -> list[str]:
@@ -140,7 +163,14 @@ _DATA_RULES = {
     keys.ACTION: "finite", keys.TIMESTAMP: "finite", keys.LABEL_CROSS_TRACK: "finite",
     keys.LABEL_LINE: (keys.VOCAB_LINE, 0), keys.LABEL_JUNCTION: (keys.VOCAB_JUNCTION, keys.NO_JUNCTION),
     keys.LABEL_BRANCH_CHOICE: (keys.VOCAB_BRANCH, 0),
+    # The twin arrays: ids from NO_MARK up, a role index of robot.marks.MARK_ROLES, a side of -1, 0, +1.
+    keys.IMAGE_TWIN: "binary", keys.MARK_IMAGE: "id", keys.MARK_IMAGE_TWIN: "id", keys.MARK: "id",
+    keys.MARK_PAIR: "id", keys.MARK_DELAY: "id", keys.MARK_ROLE: ("values", (-1, 0, 1)),
+    keys.MARK_SIDE: ("values", (-1, 0, 1)),
 }
+# Read together, chunk by chunk, to check how the twin arrays agree (`_twin_disagreement`).
+_TWIN_CHECKED = (keys.IMAGE, keys.IMAGE_TWIN, keys.MARK_IMAGE, keys.MARK_IMAGE_TWIN, keys.MARK, keys.MARK_ROLE,
+                 keys.MARK_PAIR, keys.MARK_SIDE, keys.MARK_DELAY, keys.MARK_ONSET)
 _META_VOCABS = {keys.VARIANT: keys.VOCAB_VARIANT, keys.TRACK: keys.VOCAB_TRACK}
 
 
@@ -172,6 +202,8 @@ def verify(path) -> dict:
     for key, index in _META_VOCABS.items():
         wrong = (meta[key] < 0) | (meta[key] >= len(vocab[index]))
         _flag(problems, bad, wrong, f"meta/{key} outside its vocabulary")
+    if keys.CUE_SIDES in meta:
+        _flag(problems, bad, meta[keys.CUE_SIDES] < keys.NO_CUE_SIDES, f"meta/{keys.CUE_SIDES} below -1")
     chunks = 0
     for name, arr in arrays.items():
         group, key = name.split("/", 1)
@@ -192,6 +224,19 @@ def verify(path) -> dict:
             if wrong.any():
                 hit[np.unique(episode_of[lo:hi][wrong])] = True
                 _flag(problems, bad, hit, f"{name} holds values the layout forbids")
+    if f"{keys.DATA_GROUP}/{keys.IMAGE_TWIN}" in arrays:
+        names = [f"{keys.DATA_GROUP}/{key}" for key in _TWIN_CHECKED]
+        for lo in range(0, n, keys.CHUNK_FRAMES):
+            hi = min(lo + keys.CHUNK_FRAMES, n)
+            try:
+                values = {key: np.asarray(arrays[name][lo:hi]) for key, name in zip(_TWIN_CHECKED, names)}
+            except Exception:  # an unreadable chunk, already named above
+                continue
+            wrong = _twin_disagreement(values)
+            hit = np.zeros(e, dtype=bool)
+            hit[np.unique(episode_of[lo:hi][wrong])] = True
+            _flag(problems, bad, hit, "the twin arrays disagree (a twin frame differs off the marks, or a frame's "
+                                      "mark and its facts do not match its pixels)")
     if bad.any():
         episodes = np.flatnonzero(bad).tolist()
         shown = ", ".join(map(str, episodes[:20])) + (f" and {len(episodes) - 20} more" if len(episodes) > 20 else "")
@@ -217,6 +262,10 @@ def _broken(key: str, values: np.ndarray, lo: int, episode_of: np.ndarray, frame
             previous = np.concatenate([[np.nan], values[:-1]])
             wrong[1:] |= ~first[1:] & ~(values[1:] > previous[1:])
         return wrong
+    if rule == "id":
+        return (flat < keys.NO_MARK).any(axis=1)
+    if isinstance(rule, tuple) and rule[0] == "values":
+        return ~np.isin(values, rule[1])
     if isinstance(rule, tuple):
         names, lowest = rule
         return (values < lowest) | (values >= len(vocab[names]))
@@ -225,6 +274,26 @@ def _broken(key: str, values: np.ndarray, lo: int, episode_of: np.ndarray, frame
     if key == keys.FRAME_INDEX:
         return values != frame_of[lo:lo + n]
     return np.zeros(n, dtype=bool)  # booleans: any value is one
+
+
+def _twin_disagreement(v: dict[str, np.ndarray]) -> np.ndarray:
+    """(n,) which frames of one chunk of the twin arrays (`_TWIN_CHECKED`) disagree: the twin frame differs
+    from the frame where neither mark image sees a mark; the frame's mark is not among its pixels' marks
+    (or is -1 while they see one); its facts say "no mark" where it is one, or the other way round."""
+    n = len(v[keys.IMAGE])
+    own, other = v[keys.MARK_IMAGE].reshape(n, -1), v[keys.MARK_IMAGE_TWIN].reshape(n, -1)  # (n, H*W)
+    off_marks = (own < 0) & (other < 0)
+    wrong = ((v[keys.IMAGE] != v[keys.IMAGE_TWIN]).reshape(n, -1) & off_marks).any(axis=1)
+    mark = v[keys.MARK]
+    none = mark == keys.NO_MARK
+    wrong |= none != (own < 0).all(axis=1)
+    wrong |= ~none & ~(own == mark[:, None]).any(axis=1)
+    for key, empty in ((keys.MARK_ROLE, keys.NO_MARK), (keys.MARK_PAIR, keys.NO_MARK), (keys.MARK_SIDE, 0),
+                       (keys.MARK_DELAY, keys.NO_MARK), (keys.MARK_ONSET, False)):
+        wrong |= none & (v[key] != empty)
+        if key != keys.MARK_ONSET:
+            wrong |= ~none & (v[key] == empty)
+    return wrong
 
 
 def _flag(problems: dict, bad: np.ndarray, hit: np.ndarray, why: str) -> None:

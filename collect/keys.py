@@ -103,6 +103,38 @@ TRACK_FACT_SPECS: dict[str, np.dtype] = {
 }
 TRACK_FACT_UNKNOWN = {LINE_WIDTH: np.nan, DASH_ON: np.nan, DASH_OFF: np.nan, MIN_RADIUS: np.nan, FORKS: -1, CROSSINGS: -1}
 
+# --- twin drives of the cue-delay task (robot/cue.py): data/<key> and meta/<key> -------------------
+# Present exactly in a store that records twins (`collect.twins.wants_twins`: a run of it lists the
+# cue_delay variant); a store without them reads, fingerprints and trains as before they existed. Every
+# episode of such a store has them: one without marks stores its own frame as its twin and no marks.
+# The twin of a drive is the same poses (and actions) read through the track with every mark on the
+# other side of its line; the per-frame mark facts below describe the drive's frame (`robot.view.MarkFacts`).
+IMAGE_TWIN = "observation.image_twin"  # the twin's camera frame
+MARK_IMAGE = "label.mark_image"  # the mark (index in the episode's track.marks) each pixel sees, -1 none
+MARK_IMAGE_TWIN = "label.mark_image_twin"  # the same in the twin's frame
+MARK = "label.mark"  # the frame's mark: of those in view, the one that appeared last; -1 none
+MARK_ROLE = "label.mark_role"  # its role's index in robot.marks.MARK_ROLES (0 cue, 1 probe), -1 none
+MARK_PAIR = "label.mark_pair"  # its cue -> probe pair, -1 none
+MARK_SIDE = "label.mark_side"  # its side in the drive (+1 left, -1 right; the twin's is the other), 0 none
+MARK_DELAY = "label.mark_delay_steps"  # its pair's nominal delay in control steps, -1 none
+MARK_ONSET = "label.mark_onset"  # the frame's mark appears here (was not in view the frame before)
+CUE_SIDES = "cue_sides"  # per episode: bit k set when pair k's cue is on the left; -1 no pairs
+
+TWIN_DATA_SPECS: dict[str, tuple[tuple[int, ...], np.dtype]] = {
+    IMAGE_TWIN: (IMAGE_SHAPE, np.dtype(np.uint8)),
+    MARK_IMAGE: (IMAGE_SHAPE, np.dtype(np.int16)),
+    MARK_IMAGE_TWIN: (IMAGE_SHAPE, np.dtype(np.int16)),
+    MARK: ((), np.dtype(np.int16)),
+    MARK_ROLE: ((), np.dtype(np.int8)),
+    MARK_PAIR: ((), np.dtype(np.int16)),
+    MARK_SIDE: ((), np.dtype(np.int8)),
+    MARK_DELAY: ((), np.dtype(np.int16)),
+    MARK_ONSET: ((), np.dtype(np.bool_)),
+}
+TWIN_META_SPECS: dict[str, np.dtype] = {CUE_SIDES: np.dtype(np.int64)}
+NO_MARK = -1
+NO_CUE_SIDES = -1
+
 # Vocabularies in root attrs["vocab"]: an index array stores positions in these lists. They only
 # ever grow, so an index written once keeps its meaning.
 # A new store's variant and track vocabularies start with these names (the built-in tracks of schema 1);

@@ -21,9 +21,11 @@ import numpy as np
 from collect import keys
 from collect.config import NO_TRACK_SEED, EpisodeTask
 from collect.tracks import track_facts
+from collect.twins import TWIN_VARIANT, cue_side_mask, drive_twins
 from envs import ControllerPolicy, LineTracerEnv, run_episode
 from commandline import interrupts_held
 from robot import BRANCHES, controller_config
+from robot.cue import cue_controller_config
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +39,8 @@ class EpisodeRecord:
 
     `data[LABEL_LINE]` indexes `line_names` and `data[LABEL_JUNCTION]` indexes `junction_names`
     (-1: no junction), both the episode's own track's names; the writer maps them to the dataset's
-    vocabularies. `data[LABEL_BRANCH_CHOICE]` indexes `robot.BRANCHES`.
+    vocabularies. `data[LABEL_BRANCH_CHOICE]` indexes `robot.BRANCHES`. A cue-delay drive's `data` also
+    holds its twin arrays (`keys.TWIN_DATA_SPECS`, `collect.twins.drive_twins`), all of them or none.
     """
 
     variant: str
@@ -56,20 +59,27 @@ class EpisodeRecord:
     # What the episode's track draws, by `keys.TRACK_FACT_SPECS` key (see `collect.tracks.track_facts`);
     # a key left out is stored as unknown (`keys.TRACK_FACT_UNKNOWN`).
     track_facts: dict[str, float | int] = field(default_factory=dict)
+    # Its track's cue sides (`keys.CUE_SIDES`, `collect.twins.cue_side_mask`); NO_CUE_SIDES without pairs.
+    cue_sides: int = keys.NO_CUE_SIDES
     extra: dict = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(len(self.data[keys.IMAGE]))
+
+    @property
+    def has_twins(self) -> bool:
+        return keys.IMAGE_TWIN in self.data
 
     def validate(self) -> None:
         """Raise ValueError unless every recorded array is present with the layout's shape and dtype."""
         n = len(self)
         if n < 1:
             raise ValueError(f"episode {self.episode_index}: has no steps")
-        for key in RECORDED_KEYS:
+        specs = {**keys.DATA_SPECS, **keys.TWIN_DATA_SPECS}
+        for key in RECORDED_KEYS + (tuple(keys.TWIN_DATA_SPECS) if self.has_twins else ()):
             if key not in self.data:
                 raise ValueError(f"episode {self.episode_index}: missing array {key!r}")
-            tail, dtype = keys.DATA_SPECS[key]
+            tail, dtype = specs[key]
             arr = self.data[key]
             if arr.shape != (n, *tail) or arr.dtype != dtype:
                 raise ValueError(
@@ -100,7 +110,9 @@ def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
             else:
                 env = LineTracerEnv(track=task.variant, **settings)
             env.reset(seed=0, options={"track_seed": task.track_seed} if task.track_seed != NO_TRACK_SEED else None)
-        _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed, config=controller_config(task.explore))
+        # The cue-delay task is driven with less yaw-rate noise, so the car never strays onto its marks.
+        config = cue_controller_config(task.explore) if task.variant == TWIN_VARIANT else controller_config(task.explore)
+        _ENVS[key] = env, ControllerPolicy(env, seed=task.controller_seed, config=config)
     return _ENVS[key]
 
 
@@ -148,7 +160,7 @@ def close_envs() -> None:
 
 def record_episode(task: EpisodeTask) -> EpisodeRecord:
     """Drive one episode through the one episode loop (`envs.run_episode`): exactly `task.steps` steps unless
-    the env terminates it first.
+    the env terminates it first. A `cue_delay` episode's twin arrays are rendered from its poses afterwards.
 
     Step k stores what was observed at frame k (the reset's or the previous step's observation and
     info) and the command applied during (k, k+1] (the next step's `info["command"]`).
@@ -187,9 +199,13 @@ def record_episode(task: EpisodeTask) -> EpisodeRecord:
     episode = run_episode(env, policy, task.steps, seed=task.seed, options=options, policy_seed=task.controller_seed,
                           on_step=record)
     data = {key: np.asarray(values, dtype=keys.DATA_SPECS[key][1]) for key, values in columns.items()}  # (T, ...)
+    sides = keys.NO_CUE_SIDES
+    if task.variant == TWIN_VARIANT:
+        data.update(drive_twins(env.track, data[keys.POSE], data[keys.IMAGE], env.sim_config))
+        sides = cue_side_mask(env.track)
     return EpisodeRecord(
         variant=task.variant, track=env.track.name, seed=task.seed, track_seed=task.track_seed, data=data,
         line_names=env.track.line_names(), junction_names=tuple(j.name for j in env.track.junctions),
         laps=episode.laps, lap_completed=episode.laps >= 1, line_losses=episode.line_losses,
-        episode_index=task.episode_index, run=task.run, track_facts=track_facts(env.track),
+        episode_index=task.episode_index, run=task.run, track_facts=track_facts(env.track), cue_sides=sides,
     )

@@ -33,6 +33,7 @@ from collect.inspect import summarize
 from collect.keys import DatasetError
 from collect.record import EpisodeRecord, start_worker
 from collect.store import as_location, is_vacant, remove_dataset
+from collect.twins import TWIN_VARIANT, wants_twins
 from collect.writer import StoreWriter
 from commandline import interrupts_held
 
@@ -76,22 +77,31 @@ def initial_vocab() -> dict[str, list[str]]:
 
 
 def open_or_create(cfg: CollectConfig) -> StoreWriter:
-    """The writer for cfg.out: a new store, or the existing one reconciled with cfg (see `reconcile`)."""
+    """The writer for cfg.out: a new store, or the existing one reconciled with cfg (see `reconcile`).
+    A new store records twins when cfg lists the cue_delay variant; cue_delay episodes into a store that
+    records none are a DatasetError."""
     path = as_location(cfg.out)
     if cfg.overwrite:
         remove_dataset(path)
     if is_vacant(path):
+        twins = wants_twins(cfg.variant_names)
         attrs = {
             "keys": {
-                keys.DATA_GROUP: list(keys.DATA_SPECS),
-                keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS, *keys.TRACK_FACT_SPECS],
+                keys.DATA_GROUP: [*keys.DATA_SPECS, *(keys.TWIN_DATA_SPECS if twins else ())],
+                keys.META_GROUP: [keys.EPISODE_ENDS, *keys.META_SPECS, *keys.TRACK_FACT_SPECS,
+                                  *(keys.TWIN_META_SPECS if twins else ())],
             },
             "vocab": initial_vocab(),
             "runs": [new_run(cfg)],
         }
-        return StoreWriter.create(path, attrs)
+        return StoreWriter.create(path, attrs, twins=twins)
     writer = StoreWriter.open(path)
     try:
+        if wants_twins(cfg.variant_names) and not writer.has_twins:
+            raise DatasetError(
+                f"{path}: records no twin drives (created without the {TWIN_VARIANT} variant), which {TWIN_VARIANT} "
+                "episodes need; record them into a new dataset, or pass --overwrite"
+            )
         runs = writer.attrs["runs"]
         updated = reconcile(path, runs, writer.num_episodes, cfg)
         if updated != runs:

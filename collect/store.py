@@ -37,7 +37,7 @@ from collect.keys import DatasetError
 log = logging.getLogger(__name__)
 
 # Threads that wait on zarr's event loop for `for_each_array`: the loop does the work, so more threads
-# than this only queue there (a store has 29 arrays).
+# than this only queue there (a store has 29 arrays, 39 with twins).
 ARRAY_THREADS = 8
 
 
@@ -150,20 +150,33 @@ def array_names() -> list[str]:
 
 
 def optional_array_names() -> list[str]:
-    """The arrays that stores written before they existed lack (the track facts)."""
-    return [f"{keys.META_GROUP}/{k}" for k in keys.TRACK_FACT_SPECS]
+    """The arrays a store may lack: the track facts (stores written before they existed) and the twin
+    arrays (stores that record no twins, `twin_array_names`)."""
+    return [f"{keys.META_GROUP}/{k}" for k in keys.TRACK_FACT_SPECS] + twin_array_names()
+
+
+def twin_array_names() -> list[str]:
+    """The arrays a store that records twins has, and any other lacks (all of them or none)."""
+    return ([f"{keys.DATA_GROUP}/{k}" for k in keys.TWIN_DATA_SPECS]
+            + [f"{keys.META_GROUP}/{k}" for k in keys.TWIN_META_SPECS])
+
+
+def has_twin_arrays(arrays: dict) -> bool:
+    """Whether the arrays of `open_arrays` are those of a store that records twins."""
+    return twin_array_names()[0] in arrays
 
 
 def _spec(name: str) -> tuple[tuple[int, ...], np.dtype]:
     group, key = name.split("/", 1)
     if group == keys.DATA_GROUP:
-        return keys.DATA_SPECS[key]
-    return (), (keys.META_SPECS.get(key) or keys.TRACK_FACT_SPECS.get(key) or np.dtype(np.int64))
+        return keys.DATA_SPECS.get(key) or keys.TWIN_DATA_SPECS[key]
+    return (), (keys.META_SPECS.get(key) or keys.TRACK_FACT_SPECS.get(key) or keys.TWIN_META_SPECS.get(key)
+                or np.dtype(np.int64))
 
 
 def open_arrays(path: str | Path, group: zarr.Group, commit: dict) -> dict[str, zarr.Array]:
     """Every layout array, checked for dtype, shape and length against the commit; the optional ones
-    (`optional_array_names`) only where the store has them."""
+    (`optional_array_names`) only where the store has them, the twin arrays all or none."""
     arrays = {}
     n, e = commit["num_frames"], commit["num_episodes"]
     optional = set(optional_array_names())
@@ -189,6 +202,10 @@ def open_arrays(path: str | Path, group: zarr.Group, commit: dict) -> dict[str, 
                 f"{path}: corrupt store, {name} holds {arr.shape[0]} entries but {need} are committed"
             )
         arrays[name] = arr
+    twins = [name for name in twin_array_names() if name in arrays]
+    if twins and len(twins) < len(twin_array_names()):
+        missing = [name for name in twin_array_names() if name not in arrays]
+        raise DatasetError(f"{path}: corrupt store, it records twins but array {missing[0]} is missing")
     return arrays
 
 
@@ -305,12 +322,15 @@ def _remove_url(url: str) -> None:
     fs.rm(root, recursive=True)
 
 
-def _build_layout(group: zarr.Group, attrs: dict) -> None:
-    """Every group and empty array of the layout in `group`, then its root `attrs`."""
+def _build_layout(group: zarr.Group, attrs: dict, twins: bool) -> None:
+    """Every group and empty array of the layout in `group` (the twin arrays with `twins`), then its
+    root `attrs`."""
     data, meta = group.create_group(keys.DATA_GROUP), group.create_group(keys.META_GROUP)
-    for key, (tail, dtype) in keys.DATA_SPECS.items():
+    per_step = {**keys.DATA_SPECS, **(keys.TWIN_DATA_SPECS if twins else {})}
+    for key, (tail, dtype) in per_step.items():
         data.create_array(key, shape=(0, *tail), dtype=dtype, chunks=(keys.CHUNK_FRAMES, *tail))
-    for key, dtype in {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64)}.items():
+    per_episode = {**keys.META_SPECS, keys.EPISODE_ENDS: np.dtype(np.int64), **(keys.TWIN_META_SPECS if twins else {})}
+    for key, dtype in per_episode.items():
         meta.create_array(key, shape=(0,), dtype=dtype, chunks=(keys.CHUNK_EPISODES,))
     create_track_fact_arrays(meta, keys.TRACK_FACT_SPECS, 0)
     group.attrs.update(attrs)
@@ -328,17 +348,17 @@ def create_track_fact_arrays(meta: zarr.Group, names, length: int) -> dict[str, 
     }
 
 
-def _layout_objects(attrs: dict) -> dict[str, bytes]:
+def _layout_objects(attrs: dict, twins: bool) -> dict[str, bytes]:
     """The empty store's objects (metadata files by their keys), built in memory: a quarter of the
     time zarr takes to create the same arrays on disk, one file at a time."""
     objects = {}
-    _build_layout(zarr.open_group(MemoryStore(objects), mode="w-", zarr_format=3), attrs)
+    _build_layout(zarr.open_group(MemoryStore(objects), mode="w-", zarr_format=3), attrs, twins)
     return {key: buf.to_bytes() for key, buf in objects.items()}
 
 
-def _create_at_url(url: str, attrs: dict) -> None:
+def _create_at_url(url: str, attrs: dict, twins: bool) -> None:
     """The empty store copied to `url` with the root zarr.json written last."""
-    objects = _layout_objects(attrs)
+    objects = _layout_objects(attrs, twins)
     fs, root = url_fs(url)
     if fs.exists(root) and fs.find(root):
         log.info("%s: deleting what a killed creation or removal left", url)
@@ -356,10 +376,10 @@ def _write_objects(directory: Path, objects: dict[str, bytes]) -> None:
         target.write_bytes(value)
 
 
-def create_store(path: str | Path, attrs: dict) -> None:
+def create_store(path: str | Path, attrs: dict, twins: bool = False) -> None:
     """A new empty store at `path` (which must be vacant, see `is_vacant`) with root `attrs` (format,
-    schema and an empty commit are filled in): built aside and renamed into place, or at a URL written
-    with its root zarr.json last."""
+    schema and an empty commit are filled in), and the twin arrays with `twins`: built aside and renamed
+    into place, or at a URL written with its root zarr.json last."""
     path = as_location(path)
     if not is_vacant(path):
         raise DatasetError(f"{path}: exists and is not empty; refusing to create a dataset there")
@@ -371,7 +391,7 @@ def create_store(path: str | Path, attrs: dict) -> None:
         "commit": {"num_episodes": 0, "num_frames": 0},
     }
     if is_url(path):
-        _create_at_url(path, full)
+        _create_at_url(path, full, twins)
         return
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -383,7 +403,7 @@ def create_store(path: str | Path, attrs: dict) -> None:
     tmp = _sibling(path, "creating")
     try:
         tmp.mkdir()
-        _write_objects(tmp, _layout_objects(full))
+        _write_objects(tmp, _layout_objects(full, twins))
         os.replace(tmp, path)  # replaces an empty directory at path, too
     except BaseException as err:
         shutil.rmtree(tmp, ignore_errors=True)

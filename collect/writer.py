@@ -43,9 +43,10 @@ from collect import keys
 from collect.keys import DatasetError
 from collect.record import RECORDED_KEYS, EpisodeRecord
 from collect.store import (
-    as_location, check_episode_ends, create_store, create_track_fact_arrays, for_each_array, is_url, lock_store,
-    open_arrays, open_group, read_committed,
+    as_location, check_episode_ends, create_store, create_track_fact_arrays, for_each_array, has_twin_arrays, is_url,
+    lock_store, open_arrays, open_group, read_committed,
 )
+from collect.twins import no_twins
 
 log = logging.getLogger(__name__)
 
@@ -60,14 +61,16 @@ class StoreWriter:
         self._lock_fd = lock_fd  # None at a URL, which has no lock
         self._closed = False
         self._arrays = open_arrays(path, group, attrs["commit"])
+        self.has_twins = has_twin_arrays(self._arrays)
         self.num_episodes = attrs["commit"]["num_episodes"]
         self.num_frames = attrs["commit"]["num_frames"]
 
     # --- opening ---------------------------------------------------------------------------------
     @classmethod
-    def create(cls, path: str | Path, attrs: dict) -> StoreWriter:
-        """A new empty store at `path` (see `collect.store.create_store`), open for appending."""
-        create_store(path, attrs)
+    def create(cls, path: str | Path, attrs: dict, twins: bool = False) -> StoreWriter:
+        """A new empty store at `path` (see `collect.store.create_store`; recording twins with `twins`),
+        open for appending."""
+        create_store(path, attrs, twins)
         return cls.open(path)
 
     @classmethod
@@ -130,7 +133,7 @@ class StoreWriter:
             e = e0 + offset
             if record.episode_index not in (-1, e):
                 raise ValueError(f"{self.path}: episode {record.episode_index} arrives out of order (next is {e})")
-            for name, value in self._episode_arrays(record, e, vocab).items():
+            for name, value in self._episode_arrays(record, e, vocab, self.has_twins).items():
                 parts.setdefault(name, []).append(value)
             ends.append((ends[-1] if ends else n0) + len(record))
         values = {name: np.concatenate(v) for name, v in parts.items()}
@@ -156,9 +159,12 @@ class StoreWriter:
                  self.path, ", ".join(missing), self.num_episodes)
 
     @staticmethod
-    def _episode_arrays(record: EpisodeRecord, episode: int, vocab: dict) -> dict[str, np.ndarray]:
-        """Every array's rows for one episode, labels mapped to the dataset's vocabularies."""
+    def _episode_arrays(record: EpisodeRecord, episode: int, vocab: dict, twins: bool) -> dict[str, np.ndarray]:
+        """Every array's rows for one episode, labels mapped to the dataset's vocabularies; with `twins`
+        the twin arrays too (`collect.twins.no_twins` for an episode that recorded none)."""
         n = len(record)
+        if record.has_twins and not twins:
+            raise ValueError(f"episode {record.episode_index} has twins, and the store records none")
         line_map = np.array([_vocab_index(vocab[keys.VOCAB_LINE], s) for s in record.line_names], dtype=np.int16)
         junction_map = np.array(
             [_vocab_index(vocab[keys.VOCAB_JUNCTION], s) for s in record.junction_names] + [keys.NO_JUNCTION],
@@ -184,6 +190,10 @@ class StoreWriter:
         for key, dtype in keys.TRACK_FACT_SPECS.items():
             value = record.track_facts.get(key, keys.TRACK_FACT_UNKNOWN[key])
             values[f"{keys.META_GROUP}/{key}"] = np.array([value], dtype=dtype)
+        if twins:
+            own = record.data if record.has_twins else no_twins(record.data[keys.IMAGE])
+            values.update({f"{keys.DATA_GROUP}/{k}": own[k] for k in keys.TWIN_DATA_SPECS})
+            values[f"{keys.META_GROUP}/{keys.CUE_SIDES}"] = np.array([record.cue_sides], dtype=np.int64)
         return values
 
     def _write_all(self, writes: dict[str, tuple[int, np.ndarray]]) -> None:
