@@ -29,7 +29,8 @@ SMALL_BATCH = 4
 
 @functools.lru_cache(maxsize=None)
 def _unrolled_index(in_shape: tuple[int, int], out_shape: tuple[int, int], in_channels: int, out_channels: int,
-                    kernel: int, padding: int, stride: int, transposed: bool) -> tuple[torch.Tensor, torch.Tensor]:
+                    kernel: int, padding: int, stride: int, transposed: bool,
+                    device: torch.device = torch.device("cpu")) -> tuple[torch.Tensor, torch.Tensor]:
     """(matrix entries, weight entries): where each kernel weight lands in the (C h w, O h' w') matrix. A
     stride-1 convolution reads input (y + ky - padding, x + kx - padding) for output (y, x), weight (O, C, k, k);
     a transposed one (kernel = stride, no padding, weight (C, O, k, k)) writes output (s y + ky, s x + kx) from
@@ -54,7 +55,7 @@ def _unrolled_index(in_shape: tuple[int, int], out_shape: tuple[int, int], in_ch
     else:  # weight (O, C, k, k)
         source = (o * in_channels + c) * kernel * kernel + tap
     entries = row * (out_channels * ho * wo) + col  # (V, C, O)
-    return entries.reshape(-1), source.expand_as(entries).reshape(-1)
+    return entries.reshape(-1).to(device), source.expand_as(entries).reshape(-1).to(device)
 
 
 def _buffer(memory_format: torch.memory_format, steps: int, batch: int, channels: int, shape: tuple[int, int],
@@ -81,7 +82,7 @@ class UnrolledConv:
         self.in_channels, self.out_channels = in_channels, out_channels
         self.in_shape, self.out_shape = tuple(in_shape), tuple(out_shape)
         self.entries, self.sources = _unrolled_index(self.in_shape, self.out_shape, in_channels, out_channels,
-                                                     weight.shape[-1], padding, stride, transposed)
+                                                     weight.shape[-1], padding, stride, transposed, weight.device)
         self.outputs = out_shape[0] * out_shape[1]
         fw = weight if forward_weight is None else forward_weight
         fb = bias if forward_bias is None else forward_bias

@@ -105,4 +105,4 @@ def test_cosine_schedule_falls_to_a_tenth():
     assert learning_rate(cfg, 0) == pytest.approx(0.01)
     assert learning_rate(cfg, 50) == pytest.approx(0.0055)
     assert learning_rate(cfg, 100) == pytest.approx(0.001)
-    assert learning_rate(TrainConfig(data="d", out="o", lr_schedule="constant"), 999) == 0.01
+    assert learning_rate(TrainConfig(data="d", out="o", lr=0.01, lr_schedule="constant"), 999) == 0.01
