@@ -120,6 +120,13 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, t
                  classes: int, seed: int = 0, epochs: int = 300, weight_decay: float = 1e-3) -> float:
     """Claim 4: multinomial logistic regression (standardised features, full-batch Adam) trained on one
     set of episodes; the accuracy on another."""
+    probabilities = probe_probabilities(train_x, train_y, test_x, classes, seed, epochs, weight_decay)
+    return float((probabilities.argmax(1) == test_y).mean())
+
+
+def probe_probabilities(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, classes: int, seed: int = 0,
+                        epochs: int = 300, weight_decay: float = 1e-3) -> np.ndarray:
+    """`linear_probe`'s model, trained on (train_x, train_y): its class probabilities (M, classes) on test_x."""
     mean, std = train_x.mean(0), train_x.std(0) + 1e-6
     gen = torch.Generator().manual_seed(seed)
     x = torch.from_numpy(((train_x - mean) / std).astype(np.float32))  # (M, D)
@@ -136,5 +143,4 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, t
         optimizer.step()
     with torch.no_grad():
         test = torch.from_numpy(((test_x - mean) / std).astype(np.float32))
-        predicted = layer(test).argmax(1).numpy()
-    return float((predicted == test_y).mean())
+        return torch.softmax(layer(test), 1).numpy()  # (M_test, classes)

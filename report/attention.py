@@ -12,8 +12,12 @@ Rules, fixed here before any number:
 - 5a holds when in every seed the trained network's largest left/right gap is at least GAP_MIN, at least
   REFERENCE_FACTOR times both references' and the layer's dominant unit switches between left and right;
   it does not hold when in no seed the gap exceeds both references;
-- 5b holds when in every seed the units of the layer with the largest gap differ by at least
-  IMAGE_DIFF_MIN of their size; it does not hold when in every seed they differ by less than half that.
+- 5b holds when in every seed the units of the layer with the largest gap generate images that differ at
+  least IMAGE_REFERENCE_FACTOR times as much as the same layer's units of the untrained network (the same
+  architecture and seed): random filters already give the units different images, so only a difference
+  beyond the untrained one is the units' specialisation; it does not hold when the mean over seeds of the
+  trained / untrained ratio is <= 1 (training made the units no more different than chance made them);
+- both are inconclusive when a layer of the network is dead in some seed (report/layers.py `alive`).
 """
 
 from __future__ import annotations
@@ -26,10 +30,14 @@ from model import build_model
 from report import analysis, figures
 from report.config import DT_S
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
+from report.layers import dead_note, dead_runs
 
 GAP_MIN = 0.1
 REFERENCE_FACTOR = 2.0
-IMAGE_DIFF_MIN = 0.1
+IMAGE_REFERENCE_FACTOR = 2.0
+"""5b's margin over the untrained network, the same factor 5a asks of the attention gap. The fixed threshold
+it replaces (0.1 of the images' size) was passed by the untrained network itself (0.49-0.71 in the committed
+report, at the layer judged)."""
 
 
 def unit_image_difference(unit_images: list[np.ndarray]) -> list[float]:
@@ -118,17 +126,31 @@ def action_modulation(ctx: Context) -> Claim:
         claim.body.append(f"| {r['seed']} | " + " | ".join(gaps) + " | " + " | ".join(images) + " |")
     claim.body.append("")
     verdict_a, evidence_a, best_layers = gap_verdict(rows)
-    claim.verdicts.append(("the units' attention separates left from right turns beyond an untrained network and "
-                           "a shuffled-turn reference", verdict_a, evidence_a))
-    diffs = [r["image_difference"][l] for r, l in zip(rows, best_layers)]
-    verdict_b = (HOLDS if all(d >= IMAGE_DIFF_MIN for d in diffs) else
-                 FAILS if all(d < IMAGE_DIFF_MIN / 2 for d in diffs) else OPEN)
-    claim.verdicts.append((f"... and the units of that layer generate different images (>= {IMAGE_DIFF_MIN:g} of "
-                           "their size)", verdict_b, "image difference per seed " + ", ".join(f"{d:.3f}" for d in diffs)
-                           + " (untrained " + ", ".join(f"{r['image_difference_untrained'][l]:.3f}"
-                                                        for r, l in zip(rows, best_layers)) + ")"))
+    verdict_b, evidence_b = image_verdict(rows, best_layers)
+    dead = dead_runs(ctx, [ctx.run_name("mtafa", s) for s in ctx.cfg.seeds])
+    claim.verdicts += [("the units' attention separates left from right turns beyond an untrained network and a "
+                        "shuffled-turn reference", OPEN if dead else verdict_a, evidence_a + dead_note(dead)),
+                       (f"... and the units of that layer generate images {IMAGE_REFERENCE_FACTOR:g}x as different "
+                        "as the untrained network's", OPEN if dead else verdict_b, evidence_b + dead_note(dead))]
     claim.numbers = {"attention": rows}
     return claim
+
+
+def image_verdict(rows: list[dict], layers: list[int]) -> tuple[str, str]:
+    """Rule 5b over seeds, at each seed's layer `layers[i]` (the one with the largest trained gap)."""
+    trained = [r["image_difference"][l] for r, l in zip(rows, layers)]
+    untrained = [r["image_difference_untrained"][l] for r, l in zip(rows, layers)]
+    ratios = [a / b if b > 0 else float("nan") for a, b in zip(trained, untrained)]
+    finite = [x for x in ratios if np.isfinite(x)]
+    if ratios and all(np.isfinite(x) and x >= IMAGE_REFERENCE_FACTOR for x in ratios):
+        verdict = HOLDS
+    elif finite and float(np.mean(finite)) <= 1:
+        verdict = FAILS
+    else:
+        verdict = OPEN
+    return verdict, ("image difference trained / untrained per seed "
+                     + ", ".join(f"{a:.3f} / {b:.3f} (layer {l + 1})" for a, b, l in zip(trained, untrained, layers))
+                     + "; ratio " + ", ".join(f"{x:.2f}" for x in ratios))
 
 
 def gap_verdict(rows: list[dict]) -> tuple[str, str, list[int]]:

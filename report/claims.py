@@ -1,6 +1,17 @@
 """The report's claims, in order (CLAIMS), and claims 1, 4 and 6: prediction quality, scenario coding and
 ego-motion. Claims 2 (report/layers.py), 3 (report/variants.py), 5 (report/attention.py) and 7, the title
 claim (report/retention.py), have modules of their own; every module states its verdict rules.
+
+Rules of claim 4, fixed here before any number (each held-out episode is one sample: its steps share one
+state's history, so counting them as independent would make any small bias "far above chance"):
+- a linear probe trained on the training episodes' states at every SCENARIO_EVERY-th step reads each held-out
+  episode's steps; the episode's prediction is the track of the highest mean probability over them, and an
+  accuracy is the share of held-out episodes read right; chance is the most frequent track among them;
+- 4a holds when in every seed the top layer's accuracy is above chance by SCENARIO_SE binomial standard errors
+  of the tested episodes; does not hold when in no seed; inconclusive otherwise;
+- 4b holds when in every seed the top layer reads more episodes right than layer 1 and than the raw frame;
+  does not hold when in no seed;
+- both are inconclusive when a layer of the network is dead in some seed (report/layers.py `alive`).
 """
 
 from __future__ import annotations
@@ -13,14 +24,15 @@ from report import analysis, figures
 from report.attention import action_modulation
 from report.config import DT_S, REPORT_VARIANTS
 from report.context import FAILS, HOLDS, OPEN, Claim, Context, mean_sd, overall, ratio_text, seed_comparison
-from report.layers import slower_layers
+from report.layers import dead_note, dead_runs, slower_layers
 from report.retention import context_retention
 from report.variants import line_variants
 from train.evaluate import evaluate_model
 
 MODEL_LABELS = {"copy_last": "copy-last-frame", "mtafa": "MT-AFA-PredNet",
                 "mtafa_noaction": "MT-AFA-PredNet without action (N = 3)", "prednet": "PredNet (N = 1, no action)",
-                "lstm": "LSTM", "lstm_action": "LSTM + action"}
+                "lstm": "LSTM", "lstm_action": "LSTM + action",
+                "convlstm_action": "one-layer ConvLSTM + action (residual head)"}
 SHUFFLE_SHIFT = 0.5
 """The shuffled-action control feeds each episode its own actions shifted in time by this fraction of its
 length (circularly): real commands of the same drive, in distribution, at the wrong moments."""
@@ -32,7 +44,7 @@ def prediction_quality(ctx: Context) -> Claim:
                   "than a single-layer LSTM without the action.", uses="every model with the table1 preset "
                   "(MT-AFA-PredNet: 3 layers) at every seed")
     seeds, ev = ctx.cfg.seeds, ctx.evaluation["runs"]
-    models = ["copy_last", "mtafa", "mtafa_noaction", "prednet", "lstm", "lstm_action"]
+    models = ["copy_last", "mtafa", "mtafa_noaction", "prednet", "lstm", "lstm_action", "convlstm_action"]
 
     def per_seed(model: str, track: str | None, metric: str) -> list[float]:
         out = []
@@ -43,6 +55,11 @@ def prediction_quality(ctx: Context) -> Claim:
         return out
 
     tracks = [t for t in REPORT_VARIANTS if t in ev[ctx.run_name("mtafa", seeds[0])]["tracks"]]
+    claim.body += ["Every model is trained with MT-AFA-PredNet's direct pixel head but the one-layer action "
+                   "ConvLSTM (convlstm_action, 48,336 parameters against 48,016), which gets the residual head "
+                   "(report/config.py MODEL_HEADS): with the direct head it predicted the blank frame from its first "
+                   "steps and never left it (validation MSE fixed at the blank frame's after 600 steps, at each of "
+                   "3 seeds).", ""]
     for metric, label, scale in (("mse_soft", "next-frame MSE x 1000", 1000), ("rms_eq11_soft", "RMS (Eq 11) x 100", 100)):
         claim.body += [f"**{label}**, held-out episodes, mean ± sd over seeds {list(seeds)}:", "",
                        "| track | " + " | ".join(MODEL_LABELS[m] for m in models) + " |",
@@ -62,7 +79,7 @@ def prediction_quality(ctx: Context) -> Claim:
     claim.verdicts.append(("MT-AFA-PredNet has a lower error than the LSTM (Table 3)", verdict,
                            f"MSE ratio {ratio_text(ratios['lstm'])}; lower mean RMS on "
                            f"{sum(np.mean(r) < 1 for r in rms_lstm)} of {len(tracks)} tracks"))
-    for m in ("copy_last", "lstm_action", "mtafa_noaction", "prednet"):
+    for m in ("copy_last", "lstm_action", "mtafa_noaction", "prednet", "convlstm_action"):
         claim.verdicts.append((f"... and than {MODEL_LABELS[m]}", seed_comparison(ratios[m]),
                                f"MSE ratio {ratio_text(ratios[m])}"))
     claim.numbers = {"mse_ratio_to": ratios}
@@ -90,44 +107,89 @@ def _strip(ctx: Context) -> str:
 
 
 # --- 4. scenario coding ---------------------------------------------------------------------------
-def scenario_coding(ctx: Context, warmup: int = 50, every: int = 5) -> Claim:
+SCENARIO_WARMUP = 50
+"""Steps skipped at each episode's start (the state still fills from zero) before the probe reads it."""
+SCENARIO_EVERY = 5
+"""The probe reads every 5th step of an episode (0.1 s apart)."""
+SCENARIO_SE = 3
+"""Claim 4's "far above chance": above chance by this many binomial standard errors of the tested episodes."""
+
+
+def episode_predictions(probabilities: np.ndarray, episode_of_row: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(M, classes) per-step probabilities and each step's episode -> (the episodes, each one's prediction: the
+    class of the highest mean probability over its steps)."""
+    episodes = np.unique(episode_of_row)
+    return episodes, np.array([int(probabilities[episode_of_row == e].mean(0).argmax()) for e in episodes])
+
+
+def scenario_threshold(chance: float, episodes: int) -> float:
+    """Chance + SCENARIO_SE binomial standard errors of `episodes` tested episodes."""
+    return chance + SCENARIO_SE * float(np.sqrt(chance * (1 - chance) / max(episodes, 1)))
+
+
+def scenario_verdicts(rows: list[dict]) -> list[tuple[str, str, str]]:
+    """Claim 4's rules (this module's docstring) over the seeds' rows of per-episode accuracies."""
+    above = [r["top"] > scenario_threshold(r["chance"], r["episodes"]) for r in rows]
+    better = [r["top"] > max(r["bottom"], r["frame"]) for r in rows]
+    return [("the top-layer state tells the track far above chance (counted per held-out episode)",
+             HOLDS if all(above) else FAILS if not any(above) else OPEN,
+             "top-layer accuracy over held-out episodes " + ", ".join(f"{r['top']:.3f}" for r in rows)
+             + f" vs chance + {SCENARIO_SE} SE "
+             + ", ".join(f"{scenario_threshold(r['chance'], r['episodes']):.3f}" for r in rows)
+             + " (episodes tested per seed " + ", ".join(str(r["episodes"]) for r in rows) + ")"),
+            ("... and better than the bottom layer and the raw frame (per held-out episode)",
+             HOLDS if all(better) else FAILS if not any(better) else OPEN,
+             f"top best in {sum(better)} of {len(rows)} seeds")]
+
+
+def scenario_coding(ctx: Context) -> Claim:
     claim = Claim(4, "Scenario coding", "Section 4.5, Figure 21: the top-layer GU state tells which driving "
                   "scenario (here: which track) the robot is on.", uses="MT-AFA-PredNet table1 (3 layers) at every seed")
     names = list(ctx.dataset.variants)
-    claim.body += ["Accuracy of a linear probe (multinomial logistic regression) trained on the training "
-                   f"episodes' states and tested on the held-out episodes (every {every}th step after the "
-                   f"first {warmup}; chance: the most frequent track among the tested steps):", "",
-                   "| seed | chance | raw frame | layer 1 R_1 | top layer R_L |", "|---|---:|---:|---:|---:|"]
+    claim.body += ["A linear probe (multinomial logistic regression) is trained on the training episodes' states "
+                   f"(every {SCENARIO_EVERY}th step after the first {SCENARIO_WARMUP}) and applied to the same steps "
+                   "of each held-out episode; the episode's prediction is the track of the highest mean probability "
+                   "over its steps. The steps of one drive are one state's history, not independent samples, so "
+                   "the episode is what is counted: accuracy is the share of held-out episodes read right; chance "
+                   "the most frequent track among them; \"far above chance\" is above chance by "
+                   f"{SCENARIO_SE} binomial standard errors of the tested episodes. The per-step accuracy is shown "
+                   "beside it (not judged).", "",
+                   "| seed | episodes | chance | threshold | raw frame | layer 1 R_1 | top layer R_L | "
+                   "per step: frame / layer 1 / top |", "|---|---:|---:|---:|---:|---:|---:|---|"]
     rows = []
     for s in ctx.cfg.seeds:
         name = ctx.run_name("mtafa", s)
         sets = {}
         for part, episodes in (("train", ctx.train_episodes(name)), ("test", ctx.val_episodes(name))):
             feats: dict[str, list] = {"frame": [], "bottom": [], "top": []}
-            labels = []
+            labels, owner = [], []
             for e, tr in zip(episodes, ctx.traces(name, episodes)):
-                ks = np.arange(min(warmup, len(tr.predicted_frames) // 2), len(tr.predicted_frames), every)
+                ks = np.arange(min(SCENARIO_WARMUP, len(tr.predicted_frames) // 2), len(tr.predicted_frames),
+                               SCENARIO_EVERY)
                 feats["frame"].append(ctx.dataset.episode(e)[keys.IMAGE][ks].reshape(len(ks), -1).astype(np.float32))
                 feats["bottom"].append(tr.mixed[0][ks].reshape(len(ks), -1))
                 feats["top"].append(tr.mixed[-1][ks].reshape(len(ks), -1))
                 labels.append(np.full(len(ks), names.index(ctx.dataset.episode_variants[e])))
-            sets[part] = ({k: np.concatenate(v) for k, v in feats.items()}, np.concatenate(labels))
+                owner.append(np.full(len(ks), e))
+            sets[part] = ({k: np.concatenate(v) for k, v in feats.items()}, np.concatenate(labels), np.concatenate(owner))
             ctx.forget_traces()
-        (train_x, train_y), (test_x, test_y) = sets["train"], sets["test"]
-        chance = float(np.bincount(test_y).max() / len(test_y))
-        acc = {k: analysis.linear_probe(train_x[k], train_y, test_x[k], test_y, len(names), seed=s)
-               for k in ("frame", "bottom", "top")}
-        rows.append({"seed": s, "chance": chance, **acc, "tested": int(len(test_y))})
-        claim.body.append(f"| {s} | {chance:.3f} | {acc['frame']:.3f} | {acc['bottom']:.3f} | {acc['top']:.3f} |")
-    # A binomial standard error on the tested steps (steps of one episode are correlated: a lower bound).
-    above = [r["top"] > r["chance"] + 3 * np.sqrt(r["chance"] * (1 - r["chance"]) / r["tested"]) for r in rows]
-    claim.verdicts.append(("the top-layer state tells the track far above chance", HOLDS if all(above) else
-                           FAILS if not any(above) else OPEN,
-                           "top-layer accuracy " + ", ".join(f"{r['top']:.3f}" for r in rows)
-                           + " vs chance " + ", ".join(f"{r['chance']:.3f}" for r in rows)))
-    better = [r["top"] > max(r["bottom"], r["frame"]) for r in rows]
-    claim.verdicts.append(("... and better than the bottom layer and the raw frame", HOLDS if all(better) else
-                           FAILS if not any(better) else OPEN, f"top best in {sum(better)} of {len(rows)} seeds"))
+        (train_x, train_y, _), (test_x, test_y, test_episode) = sets["train"], sets["test"]
+        episodes = np.unique(test_episode)
+        truth = np.array([names.index(ctx.dataset.episode_variants[e]) for e in episodes])
+        chance = float(np.bincount(truth).max() / len(truth))
+        row = {"seed": s, "chance": chance, "episodes": int(len(episodes)), "tested_steps": int(len(test_y))}
+        for k in ("frame", "bottom", "top"):
+            probabilities = analysis.probe_probabilities(train_x[k], train_y, test_x[k], len(names), seed=s)
+            row[f"{k}_per_step"] = float((probabilities.argmax(1) == test_y).mean())
+            row[k] = float((episode_predictions(probabilities, test_episode)[1] == truth).mean())
+        rows.append(row)
+        claim.body.append(f"| {s} | {row['episodes']} | {chance:.3f} | {scenario_threshold(chance, row['episodes']):.3f} | "
+                          f"{row['frame']:.3f} | {row['bottom']:.3f} | {row['top']:.3f} | {row['frame_per_step']:.3f} / "
+                          f"{row['bottom_per_step']:.3f} / {row['top_per_step']:.3f} |")
+    claim.body.append("")
+    dead = dead_runs(ctx, [ctx.run_name("mtafa", s) for s in ctx.cfg.seeds])
+    claim.verdicts += [(statement, OPEN if dead else verdict, evidence + dead_note(dead))
+                       for statement, verdict, evidence in scenario_verdicts(rows)]
     claim.numbers = {"probe": rows}
     return claim
 

@@ -19,8 +19,13 @@ VARIANT_REGION_M = (*VARIANT_REGION.x_range_m, *VARIANT_REGION.y_range_m)
 """x0, x1, y0, y1 of the region where the variants differ (section 4.2)."""
 # The baselines every claim-1 table holds, next to MT-AFA-PredNet (model/ names). mtafa_noaction is the
 # capacity-matched no-action control (N = 3 units mixed equally); prednet (N = 1) has a third of the
-# parameters.
-TRAINED_MODELS = ("mtafa", "mtafa_noaction", "prednet", "lstm", "lstm_action")
+# parameters; convlstm_action is one action-conditioned ConvLSTM layer of the same size (48,336 parameters).
+TRAINED_MODELS = ("mtafa", "mtafa_noaction", "prednet", "lstm", "lstm_action", "convlstm_action")
+MODEL_HEADS = {"convlstm_action": "residual"}
+"""Pixel heads other than the trainer's default (direct). With the direct head convlstm_action predicts the
+blank frame from the first steps and never leaves it (every output below 0, where the clamp passes no
+gradient: val MSE fixed at 0.209, the blank frame's, after 600 steps at seeds 0, 1 and 2; RECIPE.md saw the
+same), so it gets the residual head, which starts at copy-last-frame."""
 # The time-constant presets compared in claim 2 (model.PRESETS names); table1 is the paper's. Each is
 # trained at every seed.
 TAU_PRESETS = ("table1", "figures", "tau1")

@@ -51,6 +51,8 @@ class Context:
     figure_dir: Path
     delay: dict = field(default_factory=dict)
     """The delay-compensation drives of `report.delay.run_delays` (section 8)."""
+    activity: dict = field(default_factory=dict)
+    """{run: `train.activity.layer_activity`}, filled by `report.layers.run_activity`."""
     _models: dict = field(default_factory=dict)
     _traces: dict = field(default_factory=dict)
 

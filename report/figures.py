@@ -106,9 +106,11 @@ def attention_timeline(out_dir: Path, name: str, time_s: np.ndarray, attention: 
     return _save(fig, out_dir, name)
 
 
-def retention_curves(out_dir: Path, name: str, results: dict[str, dict], delays_s: list[float]) -> str:
+def retention_curves(out_dir: Path, name: str, results: dict[str, dict], delays_s: list[float],
+                     dotted: tuple[str, ...] = ("frame",)) -> str:
     """Probe accuracy against time since the context ended, one panel per "preset/kind" of `results`
-    (report/retention.py): the mean over seeds per source (thin lines: each seed) and chance (dashed)."""
+    (report/retention.py): the mean over seeds per source (thin lines: each seed; dotted: the `dotted` sources,
+    the inputs) and chance (dashed)."""
     panels = [k for k, r in results.items() if r["per_seed"]] or list(results)[:1]
     cols = 2
     rows = max((len(panels) + cols - 1) // cols, 1)
@@ -122,14 +124,14 @@ def retention_curves(out_dir: Path, name: str, results: dict[str, dict], delays_
         for i, source in enumerate(per_seed[0]["curves"]):
             curves = np.asarray([x["curves"][source] for x in per_seed])  # (seeds, delays)
             color = colors[i % len(colors)]
-            style = ":" if source == "frame" else "-." if source.startswith("LSTM") else "-"
+            style = ":" if source in dotted else "-." if source.startswith("LSTM") else "-"
             for c in curves:
                 ax.plot(delays_s, c, color=color, lw=0.6, alpha=0.35, ls=style)
             ax.plot(delays_s, curves.mean(0), color=color, lw=1.8, ls=style, marker="o", ms=3, label=source)
         ax.axhline(float(np.mean([x["chance"] for x in per_seed])), color="k", ls="--", lw=0.8, label="chance")
         ax.axvline(0.0, color="0.5", lw=0.8)  # left of it the context is still in view (the positive control)
         ax.set_ylim(0, 1.02)
-        ax.set_xlabel("time since leaving the region / the merge (s)")
+        ax.set_xlabel("time since leaving the variant region (s)")
         ax.set_ylabel("held-out probe accuracy")
         ax.set_title(key.replace("/", ": ") + " probe", fontsize=9)
         ax.legend(fontsize=7, loc="upper right")

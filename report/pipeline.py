@@ -21,7 +21,7 @@ from collect.config import CollectConfig
 from collect import open_dataset
 from collect.dataset import Dataset
 from model import build_model
-from report.config import REPORT_VARIANTS, SECTION42_PRESET, TAU_PRESETS, TRAINED_MODELS, ReportConfig
+from report.config import MODEL_HEADS, REPORT_VARIANTS, SECTION42_PRESET, TAU_PRESETS, TRAINED_MODELS, ReportConfig
 from train.checkpoint import load_checkpoint
 from train.config import TrainConfig
 from train.checkpoint import load_model
@@ -69,7 +69,8 @@ def _train_config(cfg: ReportConfig, spec: RunSpec, data: Path) -> TrainConfig:
     budget = cfg.budget
     run_dir = Path(cfg.out) / "runs" / spec.name
     return TrainConfig(data=data, out=run_dir, steps=budget.train_steps, seed=spec.seed, model=spec.model,
-                       preset=spec.preset, batch=budget.batch, window=budget.window,
+                       preset=spec.preset, head=MODEL_HEADS.get(spec.model, ""), batch=budget.batch,
+                       window=budget.window,
                        eval_every=max(budget.train_steps // budget.validations, 1), log_every=0, rerun="none",
                        threads=1, progress=False)
 

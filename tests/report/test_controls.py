@@ -1,6 +1,7 @@
-"""The report's controls and verdict rules on inputs whose answer is known: region exits and merges, matched
-places, the within-variant baseline's permutation test, the retention rule, the attention references, the
-batched traces, and the list of changed verdicts."""
+"""The report's controls and verdict rules on inputs whose answer is known: region exits, matched places and
+the in-region control, the within-variant baseline's permutation test, the variant probe's intervals,
+recent-input control and retention rule, claim 4 counted per episode, the attention and image references,
+the activity floor, the batched traces, and the list of changed verdicts."""
 
 import json
 
@@ -11,11 +12,14 @@ import torch
 from collect import keys
 from model import PRESETS, build_model
 from report import analysis
-from report.attention import gap_verdict, unit_image_difference
+from report.attention import gap_verdict, image_verdict, unit_image_difference
+from report.claims import episode_predictions, scenario_threshold, scenario_verdicts
 from report.context import FAILS, HOLDS, OPEN, Claim
 from report.history import changed_verdicts
-from report.retention import merge_passes, region_exit, retention, retention_verdict, state_features
-from report.variants import PLACES, differences, matched_steps, unit_states
+from report.layers import ALIVE_STD_MIN, alive
+from report.retention import (NONE, RECENT, RECENT_STEPS, beats, reads, recent_input, region_exit, retention,
+                              retention_verdict, state_features)
+from report.variants import CONTROL_X_M, PLACES, differences, matched_steps, region_steps, unit_states, variant_verdicts
 from train.internals import step_internals, step_internals_batch
 
 REGION = (-2.0, -0.5, 1.0, 1.5)
@@ -31,14 +35,6 @@ def test_region_exit_is_the_first_step_after_the_first_pass():
     assert region_exit(pose, REGION) == 3
     assert region_exit(pose[[0, 5]], REGION) is None  # never entered
     assert region_exit(pose[[0, 1, 2]], REGION) is None  # never left
-
-
-def test_merge_passes_label_the_branch_driven_since_the_fork():
-    junctions, lines = ["fork_right", "merge_right"], ["main", "loop_right"]
-    junction = np.array([-1, 0, 0, -1, -1, 1, 1, -1, -1, 0, -1, -1, 1, -1])
-    line = np.array([0, 0, 1, 1, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0])  # the loop on the first pass only
-    episode = {keys.LABEL_JUNCTION: junction, keys.LABEL_LINE: line}
-    assert merge_passes(episode, junctions, lines) == [(7, 1), (13, 0)]
 
 
 def test_matched_steps_need_the_place_and_the_heading():
@@ -63,22 +59,120 @@ def test_permutation_test_sees_a_label_effect_and_not_noise():
     assert layer["p"] < 0.01 and layer["between"] > layer["within"] and layer["excess"] > 0.3
 
 
-def test_retention_is_the_first_delay_at_chance_and_the_rule_can_fail():
-    delays = [0, 10, 20, 30]
-    assert retention([0.9, 0.9, 0.3, 0.9], 0.25, 48, delays) == 20
-    assert retention([0.9, 0.9, 0.9, 0.9], 0.25, 48, delays) == 31
-    assert retention([0.3, 0.9, 0.9, 0.9], 0.25, 48, delays) == 0
-    assert retention([0.2, 0.9, 0.3], 0.25, 48, [-50, 0, 10]) == 10  # in-view delays (d < 0) do not count
+def test_in_region_control_takes_the_first_pass_of_each_place_driving_west():
+    xs = np.arange(0.0, -2.5, -0.005)  # driving west along the top straight, through the region
+    pose = _pose(np.column_stack([xs, np.full(len(xs), 1.3)]), yaw=np.pi)
+    steps = region_steps(pose, REGION)
+    assert steps is not None and len(steps) == len(CONTROL_X_M)
+    assert np.allclose(pose[steps, 0], CONTROL_X_M, atol=0.006) and all(pose[steps, 0] <= CONTROL_X_M)
+    assert region_steps(_pose(pose[:, :2] + [0, 1.0]), REGION) is None  # never in the region
+    short = pose[np.abs(pose[:, 0] + 1.0) < 0.4]  # in the region, but never as far as -1.625
+    assert region_steps(short, REGION) is None
 
-    def rows(top, bottom, frame):
-        return [{"retention": {"layer 3": t, "layer 1": b, "frame": f}} for t, b, f in zip(top, bottom, frame)]
 
-    assert retention_verdict(rows([30, 31], [10, 20], [0, 0]), "layer 3", delays)[0] == HOLDS
-    assert retention_verdict(rows([10, 10], [20, 20], [0, 0]), "layer 3", delays)[0] == FAILS
-    assert retention_verdict(rows([0, 0], [0, 0], [0, 0]), "layer 3", delays)[0] == FAILS  # nothing kept anywhere
-    assert retention_verdict(rows([30, 15], [20, 20], [0, 0]), "layer 3", delays)[0] == OPEN  # one seed of two
-    blind = [dict(r, probe_reads=False) for r in rows([10, 10], [20, 20], [0, 0])]
-    assert retention_verdict(blind, "layer 3", delays)[0] == OPEN  # a probe that cannot read in view: no power
+def _variant_row(after_p, control_p, excess=None):
+    excess = excess or [0.1] * len(after_p)
+    layers = [{"p": p, "excess": e} for p, e in zip(after_p, excess)]
+    control = None if control_p is None else [{"p": p, "excess": 0.5} for p in control_p]
+    return {"layers": layers, "control": control}
+
+
+def test_claim_3_says_does_not_hold_only_when_the_in_region_control_passed():
+    def verdicts(rows):
+        return [(v, e) for _, v, e in variant_verdicts(rows, "table1")]
+
+    differ = [_variant_row([0.01, 0.3], [0.001, 0.01], excess=[0.2, 0.1]) for _ in range(3)]
+    assert [v for v, _ in verdicts(differ)] == [HOLDS, HOLDS]
+    same = [_variant_row([0.6, 0.7], [0.001, 0.2]) for _ in range(3)]
+    assert [v for v, _ in verdicts(same)] == [FAILS, FAILS]  # no difference after, where one was seen inside
+    blind = [_variant_row([0.6, 0.7], [0.4, 0.5]) for _ in range(3)]  # the test sees nothing even inside
+    (a, evidence_a), (b, _) = verdicts(blind)
+    assert a == b == OPEN and evidence_a.startswith("not testable with these data")
+    partly = same[:2] + [_variant_row([0.6, 0.7], None)]  # one seed with too few drives inside the region
+    assert [v for v, _ in verdicts(partly)] == [OPEN, OPEN]
+    assert [v for _, v, _ in variant_verdicts([], "table1")] == [OPEN, OPEN]
+
+
+def test_claim_4_counts_episodes_not_steps():
+    # 4 episodes of 3 steps: episode 1's steps split two to one, the mean probability decides.
+    probabilities = np.array([[0.9, 0.1], [0.8, 0.2], [0.6, 0.4], [0.4, 0.6], [0.45, 0.55], [0.9, 0.1],
+                              [0.2, 0.8], [0.3, 0.7], [0.1, 0.9], [0.5, 0.5], [0.7, 0.3], [0.6, 0.4]])
+    episodes, predicted = episode_predictions(probabilities, np.repeat([7, 3, 9, 5], 3))
+    assert episodes.tolist() == [3, 5, 7, 9] and predicted.tolist() == [0, 0, 0, 1]
+    # 0.3 against chance 0.2 is "far above" over 3,800 steps (3 SE: 0.220) but not over 20 episodes (0.468).
+    assert scenario_threshold(0.2, 3800) < 0.23 and scenario_threshold(0.2, 20) == pytest.approx(0.468, abs=1e-3)
+
+    def row(top, bottom=0.3, frame=0.3):
+        return {"top": top, "bottom": bottom, "frame": frame, "chance": 0.2, "episodes": 20}
+
+    assert [v for _, v, _ in scenario_verdicts([row(0.3)] * 3)] == [FAILS, FAILS]
+    assert [v for _, v, _ in scenario_verdicts([row(0.6)] * 3)] == [HOLDS, HOLDS]
+    assert [v for _, v, _ in scenario_verdicts([row(0.6), row(0.3)])] == [OPEN, OPEN]
+
+
+def _probe_row(top, bottom, recent, chance=0.25, in_view=True):
+    """A seed's variant probe from per-delay correctness: (delays, drives) arrays of the top layer, layer 1 and
+    the recent input."""
+    delays = [-25, 0, 10, 20]
+    correct = {"layer 2": np.asarray(top), "layer 1": np.asarray(bottom), RECENT: np.asarray(recent)}
+    return {"retention": {s: retention(c, chance, delays, None if s == RECENT else correct[RECENT])
+                          for s, c in correct.items()}, "reads_in_view": in_view}
+
+
+def test_variant_probe_intervals_are_over_drives_and_retention_is_the_largest_delay_kept():
+    right, wrong = np.ones(16, int), np.zeros(16, int)
+    half = np.repeat([1, 0], 8)
+    assert reads(right, 0.25) and reads(np.r_[np.ones(10), np.zeros(6)], 0.25) and not reads(half, 0.25) and not reads(np.r_[np.ones(6), np.zeros(10)], 0.25)
+    assert beats(right, half) and not beats(half, half)
+    assert not beats(np.r_[1, 1, 1, np.zeros(13)], wrong)  # 3 drives of 16 better: within the interval's noise
+    assert beats(np.r_[np.ones(8), np.zeros(8)], wrong)
+    delays = [-25, 0, 10, 20]
+    assert retention(np.array([right, wrong, right, wrong]), 0.25, delays) == 10  # the largest, not the first drop
+    assert retention(np.array([right, wrong, wrong, wrong]), 0.25, delays) == NONE  # d < 0 does not count
+    assert retention(np.array([right, right, right, right]), 0.25, delays, control=np.array([right] * 4)) == NONE
+
+
+def test_variant_probe_rule_holds_fails_and_is_inconclusive_when_the_recent_input_tells_as_much():
+    right, wrong = np.ones(16, int), np.zeros(16, int)
+    recent = [right, right, wrong, wrong]  # reads the track in view and at d = 0, forgets after
+    holds = [_probe_row([right, right, right, wrong], [right, right, wrong, wrong], recent)] * 3
+    assert retention_verdict(holds, "layer 2")[0] == HOLDS  # top: 10, layer 1: none
+    fails = [_probe_row([right, right, wrong, wrong], [right, right, right, right], recent)] * 3
+    assert retention_verdict(fails, "layer 2")[0] == FAILS  # layer 1 keeps it to 20, the top layer not at all
+    as_well = [_probe_row([right, right, wrong, wrong], [right, right, wrong, wrong], recent)] * 3
+    verdict, evidence = retention_verdict(as_well, "layer 2")
+    assert verdict == OPEN and "neither layer beats the recent input" in evidence
+    still_in_input = [_probe_row([right] * 4, [right] * 4, [right] * 4)] * 3  # the input tells it throughout
+    assert retention_verdict(still_in_input, "layer 2")[0] == OPEN
+    blind = [_probe_row([right, right, right, wrong], [right, right, wrong, wrong], recent, in_view=False)] * 3
+    assert retention_verdict(blind, "layer 2")[0] == OPEN  # the recent input cannot be read in view: no power
+    mixed = holds[:2] + fails[:1]
+    assert retention_verdict(mixed, "layer 2")[0] == OPEN
+
+
+def test_recent_input_is_the_last_frames_and_commands():
+    frames = np.arange(40 * 2 * 3).reshape(40, 2, 3) % 2
+    actions = np.arange(80, dtype=float).reshape(40, 2)
+    episode = {keys.IMAGE: frames, keys.ACTION: actions}
+    x = recent_input(episode, [30, 24])
+    assert x.shape == (2, RECENT_STEPS * (6 + 2))
+    assert np.array_equal(x[0, :RECENT_STEPS * 6], frames[6:31].reshape(-1))
+    assert np.array_equal(x[0, RECENT_STEPS * 6:], actions[6:31].reshape(-1))
+    with pytest.raises(ValueError, match="needs"):
+        recent_input(episode, [10])
+
+
+def test_activity_floor_makes_a_quiet_layer_1_dead():
+    def activity(stds, constant=None):
+        return {"temporal_std": stds, "temporal_std_ratio": [v / stds[0] for v in stds],
+                "constant_target_channels": constant or [None] + [0.0] * (len(stds) - 1)}
+
+    assert alive(activity([0.25, 0.08, 0.05])) == [True, True, True]
+    # two_layer seed 2 of the committed report: a quiet layer 1 made layer 2 look 6x as active
+    assert alive(activity([0.0165, 0.106])) == [False, True]
+    assert alive(activity([0.25, ALIVE_STD_MIN * 0.9])) == [True, False]  # the floor holds above layer 1 too
+    assert alive(activity([10.0, 0.1])) == [True, False]  # and the relative rule still: 1% of layer 1's
+    assert alive(activity([0.25, 0.08], [None, 0.5])) == [True, False]  # half the target channels constant
 
 
 def test_attention_gap_rule_needs_the_references_beaten():
@@ -89,6 +183,18 @@ def test_attention_gap_rule_needs_the_references_beaten():
     assert gap_verdict([row(0.3, 0.05, 0.02), row(0.25, 0.1, 0.01)])[0] == HOLDS
     assert gap_verdict([row(0.3, 0.2, 0.02)])[0] == OPEN  # beats it, but not twice over
     assert gap_verdict([row(0.1, 0.2, 0.02), row(0.1, 0.1, 0.3)])[0] == FAILS  # a random net does as well
+
+
+def test_image_difference_rule_is_against_the_untrained_network():
+    def row(trained, untrained):
+        return {"image_difference": [0.5, trained], "image_difference_untrained": [0.2, untrained]}
+
+    assert image_verdict([row(1.7, 0.5), row(1.7, 0.7)], [1, 1])[0] == HOLDS
+    assert image_verdict([row(0.6, 0.6), row(0.7, 0.7)], [1, 1])[0] == FAILS  # no more different than untrained
+    assert image_verdict([row(0.9, 0.6), row(1.7, 0.7)], [1, 1])[0] == OPEN  # above it, not twice over
+    # the fixed threshold this replaces: 0.49-0.71 untrained passed "0.1 of their size"; equal is no pass
+    assert image_verdict([row(0.5, 0.5)], [1])[0] == FAILS
+    assert image_verdict([row(0.5, 0.0)], [1])[0] == OPEN  # an untrained network whose units are all alike
 
 
 def test_unit_image_difference_zero_for_identical_units():
@@ -124,17 +230,19 @@ def test_batched_internals_and_state_features_equal_batch_one():
 
 
 def test_changed_verdicts_name_the_rule_change_and_the_new(tmp_path):
+    junction = "table1: the top layer keeps which branch was taken longer than layer 1 and than the frame (junction probe)"
     previous = tmp_path / "report.json"
     previous.write_text(json.dumps({"claims": [{"verdicts": [
         {"statement": "kept", "verdict": "holds"},
-        {"statement": "the top layer changes least (Figure 7's reading)", "verdict": "holds"},
-        {"statement": "gone", "verdict": "inconclusive"}]}]}))
-    claim = Claim(2, "t", "p")
+        {"statement": "the top-layer state tells the track far above chance", "verdict": "holds"},
+        {"statement": "gone", "verdict": "inconclusive"}, {"statement": junction, "verdict": "inconclusive"}]}]}))
+    claim = Claim(4, "t", "p")
     claim.verdicts = [("kept", "does not hold", ""),
-                      ("the top layer changes least (Figure 7's reading), and more so than with tau = 1", "holds", ""),
-                      ("brand new", "holds", "")]
+                      ("the top-layer state tells the track far above chance (counted per held-out episode)", "holds",
+                       ""), ("brand new", "holds", "")]
     lines = "\n".join(changed_verdicts(previous, [claim]))
     assert "kept: holds -> **does not hold** (same rule" in lines
-    assert "tau = 1 control passed the old rule" in lines  # unchanged verdict, changed rule: listed with why
-    assert "brand new: **holds** (new)" in lines and "(dropped) gone" in lines
+    assert "3,800 correlated steps" in lines  # unchanged verdict, changed rule: listed with why
+    assert "brand new: **holds** (new)" in lines and "(dropped) gone: was inconclusive\n" in lines + "\n"
+    assert f"(dropped) {junction}: was inconclusive (8 merges per held-out set" in lines
     assert "nothing to compare" in changed_verdicts(tmp_path / "missing.json", [claim])[0]

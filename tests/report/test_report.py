@@ -42,8 +42,8 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     assert "| base | 15 | compensated |" in text and "Recovered fraction" in text
     assert "Changed since the previous report" in text and "*Networks*: MT-AFA-PredNet two_layer" in text
     specs = run_specs(ReportConfig(out=quick_report, mode="quick", seeds=(0,)))
-    # 5 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at the one seed.
-    assert len(specs) == 5 + 3
+    # 6 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at the one seed.
+    assert len(specs) == 6 + 3
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
 
 
