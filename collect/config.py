@@ -87,6 +87,9 @@ class CollectConfig:
     """The line family the `procedural` variant draws its tracks from (robot.FamilyConfig): each range
     (lo, hi) is drawn uniformly per track, lo == hi fixes it, a probability 0 turns its feature off. Only
     with a `procedural` variant."""
+    cue: CueDelayConfig = CueDelayConfig()
+    """The `cue_delay` variant's pairs and marks (robot.CueDelayConfig), e.g. `--cue.delays-steps 10 25` for drives
+    whose longest cue-to-probe delay is 25 steps. Only with a cue_delay variant."""
     explore: bool = True
     """Exploration noise of the controller (speed/gain draws, OU perturbation); off gives plain following."""
     lost_line_timeout_s: float = 1.0
@@ -151,6 +154,10 @@ class CollectConfig:
             raise ValueError(f"CollectConfig.family must be a robot.FamilyConfig, got {self.family!r}")
         if self.family != FamilyConfig() and "procedural" not in names:
             raise ValueError("CollectConfig.family is set but --variants lists no procedural variant to draw from it")
+        if not isinstance(self.cue, CueDelayConfig):
+            raise ValueError(f"CollectConfig.cue must be a robot.CueDelayConfig, got {self.cue!r}")
+        if self.cue != CueDelayConfig() and TWIN_VARIANT not in names:
+            raise ValueError("CollectConfig.cue is set but --variants lists no cue_delay variant to lay it out")
         if self.track_seed is not None and (not isinstance(self.track_seed, int) or self.track_seed < 0):
             raise ValueError(f"CollectConfig.track_seed must be an integer >= 0, got {self.track_seed!r}")
         if not (math.isfinite(self.lost_line_timeout_s) and self.lost_line_timeout_s > 0):
@@ -188,9 +195,11 @@ class CollectConfig:
         else:
             del fields["family"]
         if TWIN_VARIANT in self.variant_names:
-            # Its pairs' layout and the controller it is driven with (robot.cue), which no flag changes.
-            fields["cue"] = CueDelayConfig().to_dict()
+            # Its pairs' layout (--cue) and the controller it is driven with (robot.cue), which no flag changes.
+            fields["cue"] = self.cue.to_dict()
             fields["cue_controller"] = asdict(cue_controller_config(self.explore))
+        else:
+            del fields["cue"]
         return _jsonable({
             **fields,
             "controller": asdict(self.controller_config()),
@@ -200,6 +209,11 @@ class CollectConfig:
     @property
     def total_episodes(self) -> int:
         return self.episodes * len(self.variant_names)
+
+
+def cue_config(stored: dict) -> CueDelayConfig:
+    """The `CueDelayConfig` of a dataset config's "cue" entry (JSON lists back to tuples)."""
+    return CueDelayConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
 
 
 def family_config(stored: dict) -> FamilyConfig:
@@ -269,6 +283,8 @@ class EpisodeTask:
     track_file: str = ""
     # The line family of a procedural episode (robot.FamilyConfig); None for the other tracks.
     family: FamilyConfig | None = None
+    # The pairs of a cue_delay episode (robot.CueDelayConfig); None for the other tracks.
+    cue: CueDelayConfig | None = None
 
 
 def episode_seed(seed: int, variant: str, k: int) -> int:
@@ -290,6 +306,7 @@ def plan_episodes(runs: list[dict]) -> list[EpisodeTask]:
         cfg = run["config"]
         track_files = {name: json.dumps(data, sort_keys=True) for name, data in cfg.get("track_files", {}).items()}
         family = family_config(cfg["family"]) if "family" in cfg else None
+        cue = cue_config(cfg["cue"]) if "cue" in cfg else None
         for i in range(cfg["episodes"]):
             for variant in cfg["variants"]:
                 k = seen.get(variant, 0)
@@ -305,6 +322,7 @@ def plan_episodes(runs: list[dict]) -> list[EpisodeTask]:
                     controller_seed=controller_seed, track_seed=track_seed, steps=cfg["steps"],
                     start=cfg["start"], explore=cfg["explore"], lost_line_timeout_s=cfg["lost_line_timeout_s"],
                     track_file=track_files.get(variant, ""), family=family if variant == "procedural" else None,
+                    cue=cue if variant == TWIN_VARIANT else None,
                 ))
     return tasks
 

@@ -92,7 +92,7 @@ _ENVS: dict[tuple, tuple[LineTracerEnv, ControllerPolicy]] = {}
 
 
 def _env_key(task: EpisodeTask) -> tuple:
-    return task.variant, task.track_file, task.family, task.start, task.explore, task.lost_line_timeout_s
+    return task.variant, task.track_file, task.family, task.cue, task.start, task.explore, task.lost_line_timeout_s
 
 
 def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
@@ -107,6 +107,8 @@ def _env_for(task: EpisodeTask) -> tuple[LineTracerEnv, ControllerPolicy]:
                 env = _json_track_env(task, settings)
             elif task.family is not None:
                 env = LineTracerEnv(track=task.variant, family=task.family, **settings)
+            elif task.cue is not None:
+                env = LineTracerEnv(track=task.variant, cue=task.cue, **settings)
             else:
                 env = LineTracerEnv(track=task.variant, **settings)
             env.reset(seed=0, options={"track_seed": task.track_seed} if task.track_seed != NO_TRACK_SEED else None)

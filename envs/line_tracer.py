@@ -17,6 +17,7 @@ from gymnasium import spaces
 
 from envs.track_index import TrackIndex
 from robot import SEEDED_TRACK_NAMES, ControllerConfig, FamilyConfig, LineFollower, SimConfig, Simulator, Track, resolve_track
+from robot.cue import CueDelayConfig
 from robot.laps import LapCounter, LostLine
 from robot.tracks import check_track_spec
 
@@ -172,6 +173,8 @@ class LineTracerEnv(gym.Env):
     - `sim_config=None`: `robot.SimConfig` (car, sensors, timing); "human" turns its `gui` on.
     - `family=None`: the `robot.FamilyConfig` (or a dict of its fields) the `procedural` track draws from;
       None: its defaults.
+    - `cue=None`: the `robot.CueDelayConfig` (or a dict of its fields) the `cue_delay` track lays its marks by;
+      None: its defaults.
 
     `reset(seed=..., options={...})` takes the options `track`, `start` and `track_seed` (valid as the
     arguments above); they replace the arguments from that reset on. Other keys raise `ValueError`.
@@ -194,6 +197,7 @@ class LineTracerEnv(gym.Env):
         render_mode: str | None = None,
         sim_config: SimConfig | None = None,
         family: FamilyConfig | dict | None = None,
+        cue: CueDelayConfig | dict | None = None,
     ) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"unknown render_mode {render_mode!r}; valid: {self.metadata['render_modes']} or None")
@@ -217,6 +221,11 @@ class LineTracerEnv(gym.Env):
         if family is not None and not isinstance(family, FamilyConfig):
             raise ValueError(f"family must be a robot.FamilyConfig, a dict of its fields or None, got {family!r}")
         self.family = family
+        if isinstance(cue, dict):
+            cue = CueDelayConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cue.items()})
+        if cue is not None and not isinstance(cue, CueDelayConfig):
+            raise ValueError(f"cue must be a robot.CueDelayConfig, a dict of its fields or None, got {cue!r}")
+        self.cue = cue
         self._track_spec = _check_track(track)
         self._track_seed = _check_track_seed(track_seed)
         self._start = _check_start(start)
@@ -249,7 +258,7 @@ class LineTracerEnv(gym.Env):
         if entry is not None:
             self._tracks.move_to_end(key)
             return entry
-        track = resolve_track(spec, seed or 0, family=self.family)
+        track = resolve_track(spec, seed or 0, family=self.family, cue=self.cue)
         entry = _TrackEntry(
             track=track,
             seed=seed if seeded else -1,

@@ -155,3 +155,25 @@ def learned_tau_verdict(long_taus: list[list[float]], short_taus: list[list[floa
     if np.mean([lo[-1] - sh[-1] for lo, sh in zip(long_taus, short_taus)]) <= 0:
         return FAILS
     return OPEN
+
+
+def measure(model, twins, shares: bool = True) -> dict:
+    """A network's side of the experiment on held-out twin drives: per delay its `DelaySummary` (as dicts), its
+    retention, each layer's share of the gain (layered MT-AFA-PredNets only) and its time constants."""
+    from dataclasses import asdict
+
+    from report.memory import layer_shares, memory_gains, summarize
+
+    summaries = summarize(memory_gains(model, twins), twins.events)
+    out = {"delays": [asdict(s) for s in summaries], "retention": retention(summaries)}
+    layered = hasattr(model, "config") and getattr(model.config, "num_layers", 0) > 1 and hasattr(model, "taus")
+    if shares and layered:
+        out["layer_shares"] = {str(d): v for d, v in layer_shares(model, twins).items()}
+    if hasattr(model, "taus"):
+        taus = model.taus
+        out["taus"] = [float(t) for t in (taus() if callable(taus) else taus)]
+    return out
+
+
+def summaries_of(entry: dict) -> list[DelaySummary]:
+    return [DelaySummary(**d) for d in entry["delays"]]

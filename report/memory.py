@@ -269,3 +269,12 @@ def layer_shares(model: torch.nn.Module, twins: TwinEpisodes) -> dict[int, list[
             denominators[delay] = denominators.get(delay, 0.0) + float(whole[j])
     return {d: (numerators[d] / denominators[d]).tolist() if denominators[d] > 0 else [math.nan] * layers
             for d in sorted(numerators)}
+
+
+def twin_episodes(ds, episode_ids=None, length: int | None = None) -> TwinEpisodes:
+    """`TwinEpisodes` of a store with twins (collect.dataset.Dataset), from `collect.twins.twin_arrays`."""
+    from collect.twins import twin_arrays
+
+    arrays = twin_arrays(ds, episode_ids, length)
+    events = [Event(e.episode, e.onset, e.mark, e.delay_steps, e.cue_onset) for e in arrays.events]
+    return TwinEpisodes(arrays.frames, arrays.twin_frames, arrays.actions, arrays.marks, arrays.twin_marks, events)

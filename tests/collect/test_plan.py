@@ -52,3 +52,33 @@ def test_reconcile(tmp_path):
     # The appended run's episodes get fresh seeds: each variant's count goes on.
     tasks = plan_episodes(more)
     assert len({t.seed for t in tasks}) == len(tasks) == 18
+
+
+def test_cue_delays_reach_the_cue_episodes_and_the_stored_config_and_need_a_cue_variant(tmp_path):
+    from robot.cue import CueDelayConfig
+
+    short = CueDelayConfig(delays_steps=(10, 25))
+    runs = _runs(tmp_path, variants="base,cue_delay", episodes=1, cue=short)
+    assert runs[0]["config"]["cue"]["delays_steps"] == [10, 25]
+    tasks = plan_episodes(runs)
+    assert [t.cue for t in tasks] == [None, short]
+    default = plan_episodes(_runs(tmp_path, variants="cue_delay", episodes=1))
+    assert default[0].cue == CueDelayConfig()
+    assert "cue" not in new_run(fake_config(tmp_path, variants="base"))["config"]
+    with pytest.raises(ValueError, match="no cue_delay variant"):
+        fake_config(tmp_path, variants="base", cue=short)
+
+
+def test_a_short_delay_cue_env_lays_only_those_delays():
+    from envs.line_tracer import LineTracerEnv
+    from robot.cue import CueDelayConfig
+
+    env = LineTracerEnv(track="cue_delay", cue={"delays_steps": [10, 25]})
+    try:
+        env.reset(seed=0, options={"track_seed": 3})
+        delays = {m.delay_steps for m in env.track.marks}
+        assert delays == {10, 25}
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="cue must be"):
+        LineTracerEnv(track="cue_delay", cue=CueDelayConfig)
