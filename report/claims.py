@@ -25,7 +25,7 @@ from report.attention import action_modulation
 from report.config import DT_S, REPORT_VARIANTS
 from report.context import FAILS, HOLDS, OPEN, Claim, Context, mean_sd, overall, ratio_text, seed_comparison
 from report.layers import dead_note, dead_runs, slower_layers
-from report.retention import context_retention
+from report.cue_stage import cue_delay
 from report.variants import line_variants
 from train.evaluate import evaluate_model
 
@@ -270,4 +270,4 @@ class _ShiftedActions(torch.nn.Module):
 
 
 CLAIMS = (prediction_quality, slower_layers, line_variants, scenario_coding, action_modulation, ego_motion,
-          context_retention)
+          cue_delay)

@@ -22,6 +22,7 @@ import torch
 from collect import open_dataset
 from commandline import run_command
 from report import claims as claims_module
+from report import cue_stage
 from report import delay as delay_module
 from report.context import Context
 from report.history import changed_verdicts
@@ -58,8 +59,11 @@ def run(cfg: ReportConfig) -> dict:
     dataset = open_dataset(data)
     evaluation = stage("evaluate", lambda: evaluate_runs(cfg, dataset, runs))
     delay = stage("delay", lambda: delay_module.run_delays(cfg, runs))
+    cue_data = stage("cue collect", lambda: cue_stage.collect_cue(cfg))
+    cue_runs = stage("cue train", lambda: cue_stage.train_cue(cfg, cue_data, runs))
+    cue = stage("cue measure", lambda: cue_stage.measure_cue(cfg, cue_data, cue_runs))
     timings: dict[str, float] = dict(stages)
-    ctx = Context(cfg, dataset, runs, evaluation, out / "figures", delay=delay)
+    ctx = Context(cfg, dataset, runs, evaluation, out / "figures", delay=delay, cue=cue)
     results = []
     for make in (*claims_module.CLAIMS, delay_module.delay_compensation):
         t0 = time.perf_counter()

@@ -61,6 +61,21 @@ class Budget:
     """Laps per drive (0: drive delay_max_steps steps)."""
     delay_max_steps: int
     """Most control steps per drive."""
+    cue_episodes: int = 80
+    """Cue-delay drives to train the claim-7 networks on (and as many with delays up to 25, for 7c)."""
+    cue_test_episodes: int = 40
+    """Held-out cue-delay drives the claim-7 networks are scored on (the power calculation's drives)."""
+    cue_steps: int = 1900
+    """Control steps per cue drive: one lap (about 1850 steps), every delay's pairs twice."""
+    cue_train_steps: int = 300
+    """Optimizer steps of each claim-7 network (warm-started)."""
+    cue_batch: int = 8
+    cue_window: int = 161
+    """Frames per chunk (report.cue.CUE_WINDOW): longer than the longest delay drove."""
+    cue_lr: float = 5e-3
+    """A warm start's learning rate: a third of a fresh run's."""
+    cue_networks: tuple[str, ...] = ()
+    """The `report.cue.CUE_RUNS` trained (their names without the seed, e.g. "cue-mtafa-slow"); () every one."""
 
 
 BUDGETS = {
@@ -68,7 +83,10 @@ BUDGETS = {
     # to mean anything.
     "quick": Budget(episodes=2, steps=150, train_steps=30, validations=1, batch=8, window=12, analysis_steps=150,
                     probe_after_steps=40,
-                    delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100),
+                    delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100,
+                    cue_episodes=2, cue_test_episodes=2, cue_steps=1000, cue_train_steps=2, cue_batch=2,
+                    # the networks of 7a-7c only: the smoke run exercises every rule, not every baseline
+                    cue_networks=("cue-mtafa-slow", "cue-mtafa-learned", "cue-mtafa-tau1", "cue-mtafa-learned-short")),
     # The committed report: the default training budget of linetracer-train. 2000 steps (40 s, 10 m at
     # 0.25 m/s) from the track's start pose: the car enters the variant region after about 830 steps and
     # leaves it after about 1130, so every drive has 800 steps after it (the context probe) and passes

@@ -51,6 +51,8 @@ class Context:
     figure_dir: Path
     delay: dict = field(default_factory=dict)
     """The delay-compensation drives of `report.delay.run_delays` (section 8)."""
+    cue: dict = field(default_factory=dict)
+    """The cue-delay networks' measurements (`report.cue_stage.measure_cue`, claim 7)."""
     activity: dict = field(default_factory=dict)
     """{run: `train.activity.layer_activity`}, filled by `report.layers.run_activity`."""
     _models: dict = field(default_factory=dict)

@@ -20,8 +20,8 @@ mean gain over the held-out drives, each drive's events averaged first):
   away more of the gain than swapping layer 1's, for the slow and the learned network, in every seed, at the
   delays whose gain interval excludes 0 (averaged over them); does not hold when the mean says the opposite;
   inconclusive when no delay's interval excludes 0;
-- 7c, learned time constants follow the data: the learned top layer's tau is larger when the longest delay of
-  the training drives is 100 steps than when it is 25, in every seed; does not hold when the mean is not larger;
+- 7c, learned time constants follow the data: the learned top layer's tau is larger (by MIN_EFFECT, 1%) when the
+  longest delay of the training drives is 100 steps than when it is 25, in every seed; does not hold when the mean is not larger by that 1%;
 - a network's retention is the largest delay whose interval excludes 0 (0: none).
 The old design of this claim (a probe of the stadium variant after the variant region, where nothing pays for
 remembering) stays as 7d (report/retention.py).
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from report.context import FAILS, HOLDS, OPEN
+from report.context import FAILS, HOLDS, MIN_EFFECT, OPEN
 from report.memory import DelaySummary
 
 CUE_WINDOW = 161
@@ -149,10 +149,10 @@ def learned_tau_verdict(long_taus: list[list[float]], short_taus: list[list[floa
     """7c from each seed's learned taus (bottom first) after drives with delays up to 100 and up to 25."""
     if not long_taus or len(long_taus) != len(short_taus):
         return OPEN
-    grew = [lo[-1] > sh[-1] for lo, sh in zip(long_taus, short_taus)]
+    grew = [lo[-1] > sh[-1] * (1 + MIN_EFFECT) for lo, sh in zip(long_taus, short_taus)]
     if all(grew):
         return HOLDS
-    if np.mean([lo[-1] - sh[-1] for lo, sh in zip(long_taus, short_taus)]) <= 0:
+    if np.mean([lo[-1] - sh[-1] * (1 + MIN_EFFECT) for lo, sh in zip(long_taus, short_taus)]) <= 0:
         return FAILS
     return OPEN
 

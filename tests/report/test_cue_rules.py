@@ -50,3 +50,5 @@ def test_learned_tau_must_grow_with_the_longest_delay_in_every_seed():
     assert learned_tau_verdict([[1.2, 3.0, 9.0], [1.1, 2.0, 6.0]], [[1.2, 3.0, 4.0], [1.1, 2.0, 5.0]]) == HOLDS
     assert learned_tau_verdict([[1.2, 3.0, 3.5], [1.1, 2.0, 6.0]], [[1.2, 3.0, 4.0], [1.1, 2.0, 5.0]]) == OPEN
     assert learned_tau_verdict([[1.2, 3.0, 3.0], [1.1, 2.0, 4.0]], [[1.2, 3.0, 4.0], [1.1, 2.0, 5.0]]) == FAILS
+    # Taus that stayed where they started (a run too short to move them) are no growth.
+    assert learned_tau_verdict([[1.0, 2.0, 2.000001]] * 3, [[1.0, 2.0, 2.0]] * 3) == FAILS

@@ -45,6 +45,15 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     # 6 models at table1 and 3 more presets of MT-AFA-PredNet (figures, tau1, two_layer), each at the one seed.
     assert len(specs) == 6 + 3
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
+    # Claim 7 is the cue-delay experiment end to end: twin stores, warm-started networks, their measures.
+    cue = json.loads((quick_report / "cue.json").read_text())["runs"]
+    assert sorted(cue) == ["cue-mtafa-learned-s0", "cue-mtafa-learned-short-s0", "cue-mtafa-slow-s0", "cue-mtafa-tau1-s0"]
+    assert all(entry["delays"] and "taus" in entry for entry in cue.values())
+    assert "layer_shares" in cue["cue-mtafa-slow-s0"] and "layer_shares" not in cue["cue-mtafa-learned-short-s0"]
+    seven = next(c for c in summary["claims"] if c["number"] == 7)
+    statements = [v["statement"] for v in seven["verdicts"]]
+    assert statements[0].startswith("power control") and [s[:3] for s in statements[1:4]] == ["7a.", "7b.", "7c."]
+    assert any(s.startswith("7d.") for s in statements) and "cue_gain.png" in text
 
 
 def test_second_run_reuses_data_models_and_evaluation(quick_report):
@@ -53,11 +62,14 @@ def test_second_run_reuses_data_models_and_evaluation(quick_report):
     evaluation = (quick_report / "evaluation.json").stat().st_mtime_ns
     delay = (quick_report / "delay.json").stat().st_mtime_ns
     stages = json.loads((quick_report / "stage_timings.json").read_text())
-    assert set(stages) == {"collect", "train", "evaluate", "delay"} and stages["train"] > 0
+    assert set(stages) == {"collect", "train", "evaluate", "delay", "cue collect", "cue train", "cue measure"}
+    assert stages["train"] > 0 and stages["cue train"] > 0
+    cue = (quick_report / "cue.json").stat().st_mtime_ns
     assert main(["--out", str(quick_report), "--mode", "quick", "--no-progress", *SEEDS]) == 0
     assert {p: p.stat().st_mtime_ns for p in runs} == before
     assert (quick_report / "evaluation.json").stat().st_mtime_ns == evaluation
     assert (quick_report / "delay.json").stat().st_mtime_ns == delay
+    assert (quick_report / "cue.json").stat().st_mtime_ns == cue
     # The skipped stages keep the time of the invocation that did them: the report states the full cost.
     assert json.loads((quick_report / "stage_timings.json").read_text()) == stages
     assert "this invocation, reusing what was there" in (quick_report / "report.md").read_text()

@@ -1,0 +1,280 @@
+"""The cue-delay experiment's data, networks and measurements (issue 19), and claim 7 built from them.
+
+Stages, each skipped when its output is in the report directory (like report/pipeline.py's):
+- `collect_cue`: cue-delay drives (robot/cue.py) with their twins: `cue_train.zarr` (every delay),
+  `cue_short.zarr` (delays 10 and 25 only, for the learned-tau control 7c) and `cue_test.zarr`, held out (another
+  data seed), where every network is scored;
+- `train_cue`: every `report.cue.CUE_RUNS` network at every seed, warm-started from the report's run of the same
+  model and seed (`CueRun.source_preset`) and trained on cue drives in chunks of `Budget.cue_window` frames;
+- `measure_cue`: each network's gain per delay on the held-out twins, its layers' shares and its taus
+  (`report.cue.measure`), cached in DIR/cue.json by checkpoint step.
+`cue_delay` builds claim 7 from them by the rules of report/cue.py, and appends the old design (the variant
+probe after the variant region, report/retention.py) as 7d.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from collect import open_dataset
+from collect.config import CollectConfig
+from report import figures
+from report.config import DT_S, MODEL_HEADS, ReportConfig
+from report.context import FAILS, HOLDS, OPEN, Claim, Context
+from report.cue import (CUE_RUNS, LONG_DELAY, MARGIN, SHORT_DELAYS, CueRun, layer_verdict, learned_tau_verdict,
+                        measure, power_control, summaries_of, title_verdict)
+from report.memory import episodes_for_power, twin_episodes
+from robot.cue import CueDelayConfig
+from train.checkpoint import load_checkpoint, load_model
+from train.config import TrainConfig
+from train.pipeline import collect_dataset, train_all
+
+CUE_DATA = {"train": "cue_train.zarr", "short": "cue_short.zarr", "test": "cue_test.zarr"}
+CUE_RESULTS = "cue.json"
+CUE_TEST_SEED_OFFSET = 1000
+"""The held-out cue drives' data seed: the report's data seed plus this (other tracks, other drives)."""
+CUE_SHORT_SEED_OFFSET = 2000
+
+
+def collect_cue(cfg: ReportConfig) -> tuple[dict[str, Path], bool]:
+    """The three cue stores ({part: path}) and whether this call recorded anything."""
+    budget, out = cfg.budget, Path(cfg.out)
+    parts = {
+        "train": (budget.cue_episodes, cfg.data_seed, CueDelayConfig()),
+        "short": (budget.cue_episodes, cfg.data_seed + CUE_SHORT_SEED_OFFSET, CueDelayConfig(delays_steps=SHORT_DELAYS)),
+        "test": (budget.cue_test_episodes, cfg.data_seed + CUE_TEST_SEED_OFFSET, CueDelayConfig()),
+    }
+    paths, did = {}, False
+    for part, (episodes, seed, cue) in parts.items():
+        path, recorded = collect_dataset(CollectConfig(out=str(out / CUE_DATA[part]), variants="cue_delay",
+                                                       episodes=episodes, steps=budget.cue_steps, seed=seed, cue=cue,
+                                                       workers=min(cfg.workers, 2), progress=cfg.progress))
+        paths[part], did = Path(path), did or recorded
+    return paths, did
+
+
+def cue_runs(cfg: ReportConfig) -> list[tuple[CueRun, int]]:
+    wanted = cfg.budget.cue_networks
+    return [(run, seed) for seed in cfg.seeds for run in CUE_RUNS if not wanted or run.name(seed).rsplit("-s", 1)[0] in wanted]
+
+
+def _train_config(cfg: ReportConfig, run: CueRun, seed: int, data: dict[str, Path], runs: dict[str, Path]) -> TrainConfig:
+    budget = cfg.budget
+    source = runs.get(f"{run.model}-{run.source_preset}-s{seed}")
+    return TrainConfig(data=data["short" if run.short else "train"], out=Path(cfg.out) / "runs" / run.name(seed),
+                       steps=budget.cue_train_steps, seed=seed, model=run.model, preset=run.preset,
+                       head=MODEL_HEADS.get(run.model, ""), batch=budget.cue_batch, window=budget.cue_window,
+                       lr=budget.cue_lr, eval_every=max(budget.cue_train_steps // 2, 1), log_every=0, rerun="none",
+                       init_from=str(source / "checkpoint.pt") if source is not None else "", threads=1,
+                       progress=False)
+
+
+def train_cue(cfg: ReportConfig, data: dict[str, Path], runs: dict[str, Path]) -> tuple[dict[str, Path], bool]:
+    """Train the cue networks not trained yet ({run name: run dir}, whether this call trained any)."""
+    configs = {run.name(seed): _train_config(cfg, run, seed, data, runs) for run, seed in cue_runs(cfg)}
+    trained = train_all(list(configs.values()), processes=cfg.workers, progress=False)
+    return {name: Path(c.out) for name, c in configs.items()}, bool(trained)
+
+
+def measure_cue(cfg: ReportConfig, data: dict[str, Path], cue: dict[str, Path]) -> tuple[dict, bool]:
+    """{run name: `report.cue.measure` entry + its step and history} on the held-out twins, cached in
+    DIR/cue.json by checkpoint step; and whether this call measured anything."""
+    path = Path(cfg.out) / CUE_RESULTS
+    test = open_dataset(data["test"])
+    cache = json.loads(path.read_text()) if path.exists() else {}
+    if cache.get("fingerprint") != test.fingerprint():
+        cache = {"fingerprint": test.fingerprint(), "runs": {}}
+    twins = None
+    did = False
+    for name, run_dir in cue.items():
+        ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+        if cache["runs"].get(name, {}).get("step") == ckpt["step"]:
+            continue
+        twins = twins if twins is not None else twin_episodes(test)
+        model, _ = load_model(run_dir / "checkpoint.pt")
+        entry = measure(model, twins, shares="-short-" not in name)
+        entry["step"] = ckpt["step"]
+        entry["history"] = [{k: h.get(k) for k in ("step", "val_frame_mse", "cpu_seconds")} for h in ckpt["history"]]
+        cache["runs"][name] = entry
+        path.write_text(json.dumps(cache, indent=1, default=float))
+        did = True
+    return cache, did
+
+
+# --- claim 7 --------------------------------------------------------------------------------------
+def _per_seed(results: dict, run: CueRun, seeds) -> list:
+    return [summaries_of(results[run.name(s)]) for s in seeds if run.name(s) in results]
+
+
+def _find(preset: str, short: bool = False, model: str = "mtafa") -> CueRun:
+    return next(r for r in CUE_RUNS if r.model == model and r.preset == preset and r.short == short)
+
+
+def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict]:
+    """Claim 7's verdicts (report/cue.py's rules) from {run name: measure entry}; also the numbers."""
+    long_runs = [r for r in CUE_RUNS if not r.short]
+    by_run = {r.label: _per_seed(results, r, seeds) for r in long_runs}
+    by_run = {k: v for k, v in by_run.items() if v}
+    powered = power_control(by_run)
+    shortest = min((s[0].delay_steps for v in by_run.values() for s in v if s), default=0)
+    best = max(by_run, key=lambda k: min((s[0].low for s in by_run[k] if s), default=-math.inf), default="")
+    verdicts = [("power control: at the shortest delay some network's gain interval lies above 0 in every seed",
+                 HOLDS if powered else FAILS,
+                 f"shortest delay {shortest} steps; best lower bound: {best} "
+                 + ", ".join(f"{s[0].low:.4f}" for s in by_run.get(best, []) if s))]
+    slow, learned, tau1 = _find("slow"), _find("learned"), _find("tau1")
+    candidates = {r.label: _per_seed(results, r, seeds) for r in (slow, learned)}
+    reference = _per_seed(results, tau1, seeds)
+    if reference and all(candidates.values()):
+        verdict, diffs = title_verdict(candidates, reference, powered)
+    else:
+        verdict, diffs = OPEN, {}
+    verdicts.append((f"7a. at delays >= {LONG_DELAY} steps ({LONG_DELAY * DT_S:.0f} s) the slow or learned-tau network "
+                     f"keeps more of the cue than tau = 1 (gain higher by > {MARGIN} in every seed)", verdict,
+                     "; ".join(f"{k}: gain minus tau = 1's, per seed " + ", ".join(f"{d:+.4f}" for d in v)
+                               for k, v in diffs.items()) or "not run"))
+    shares = {r.label: [{int(d): v for d, v in results[r.name(s)].get("layer_shares", {}).items()}
+                        for s in seeds if r.name(s) in results] for r in (slow, learned)}
+    lv, pairs = layer_verdict({k: v for k, v in shares.items() if v},
+                              {k: v for k, v in candidates.items() if v}) if any(shares.values()) else (OPEN, {})
+    verdicts.append(("7b. the top layer carries more of the kept gain than layer 1 (state swap at mid-gap)", lv,
+                     "; ".join(f"{k}: (layer 1, top) shares " + ", ".join(f"({b:.2f}, {t:.2f})" for b, t in v)
+                               for k, v in pairs.items() if v) or "no delay's gain interval excludes 0"))
+    short = _find("learned", short=True)
+    long_taus = [results[learned.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
+    short_taus = [results[short.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
+    verdicts.append((f"7c. the learned top-layer tau is larger after drives with delays up to 100 than up to "
+                     f"{max(SHORT_DELAYS)}", learned_tau_verdict(long_taus, short_taus),
+                     "top tau per seed " + ", ".join(f"{lo[-1]:.2f} vs {sh[-1]:.2f}" for lo, sh in zip(long_taus, short_taus))
+                     if long_taus else "not run"))
+    numbers = {"powered": powered, "differences": diffs, "layer_shares": pairs,
+               "learned_taus": {"long": long_taus, "short": short_taus},
+               "retention": {k: [results[r.name(s)]["retention"] for s in seeds if r.name(s) in results]
+                             for k, r in ((r.label, r) for r in long_runs)}}
+    return verdicts, numbers
+
+
+def power_text(results: dict, seeds) -> tuple[str, dict]:
+    """The power calculation: the held-out drives a gain the size of the shortest delay's would need at the
+    longest delay, from the measured episode-level sd there."""
+    rows = []
+    for run in CUE_RUNS:
+        if run.short:
+            continue
+        for summaries in _per_seed(results, run, seeds):
+            if len(summaries) >= 2 and math.isfinite(summaries[0].mean) and summaries[0].mean > 0:
+                rows.append((summaries[0].mean, summaries[-1].sd, summaries[-1].episodes))
+    if not rows:
+        return "No network's gain at the shortest delay was above 0: no power calculation.", {}
+    effect = float(np.median([r[0] for r in rows]))
+    sd = float(np.nanmax([r[1] for r in rows])) if any(math.isfinite(r[1]) for r in rows) else math.nan
+    have = min(r[2] for r in rows)
+    need = episodes_for_power(effect, sd) if math.isfinite(sd) else 0
+    text = (f"**Power**: the median gain at the shortest delay is {effect:.4f}; the largest episode-level sd at the "
+            f"longest delay is {sd:.4f}; a 95% interval of half-width {effect / 2:.4f} there needs {need} held-out "
+            f"drives (n >= (2 t sd / gain)^2), and {have} are scored: a gain of the shortest delay's size "
+            + ("would be found at the longest." if have >= need else "could be missed at the longest (too few drives)."))
+    return text, {"effect": effect, "sd_longest": sd, "needed": need, "have": have}
+
+
+def gain_figure(ctx: Context, results: dict) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for run in CUE_RUNS:
+        per_seed = _per_seed(results, run, ctx.cfg.seeds)
+        if not per_seed:
+            continue
+        delays = [s.delay_steps for s in per_seed[0]]
+        means = np.array([[s.mean for s in seed] for seed in per_seed if len(seed) == len(delays)])
+        m = np.nanmean(means, 0)
+        ax.plot(delays, m, marker="o", label=run.label + (" (short data)" if run.short else ""), lw=1.2)
+        if len(means) > 1:
+            ax.fill_between(delays, np.nanmin(means, 0), np.nanmax(means, 0), alpha=0.15)
+    ax.axhline(0, color="k", lw=0.6)
+    ax.set_xscale("log")
+    ax.set_xlabel("cue-to-probe delay D (control steps of 0.02 s)")
+    ax.set_ylabel("memory gain (probe-pixel MSE)")
+    ax.set_title("Gain against delay: mean over seeds, band = range", fontsize=9)
+    ax.legend(fontsize=6, loc="upper right")
+    return figures._save(fig, ctx.figure_dir, "cue_gain.png")
+
+
+def tau_figure(ctx: Context, long_taus: list, short_taus: list) -> str:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.8, 3.2))
+    for taus, label, x in ((short_taus, f"delays <= {max(SHORT_DELAYS)}", max(SHORT_DELAYS)), (long_taus, "delays <= 100", 100)):
+        for seed in taus:
+            for layer, tau in enumerate(seed):
+                ax.scatter([x], [tau], color=f"C{layer}", s=14, label=f"layer {layer + 1}" if x == 100 and seed is taus[0] else None)
+    ax.set_xlabel("the training drives' longest delay (steps)")
+    ax.set_ylabel("learned tau")
+    ax.set_xticks([max(SHORT_DELAYS), 100])
+    ax.legend(fontsize=7)
+    ax.set_title("Learned tau per layer (each seed a dot)", fontsize=9)
+    return figures._save(fig, ctx.figure_dir, "cue_learned_tau.png")
+
+
+def cue_table(results: dict, seeds) -> list[str]:
+    lines = ["| network | delay D | gain, mean over seeds | per seed: mean [95% interval over drives] | drives |",
+             "|---|---:|---:|---|---:|"]
+    for run in CUE_RUNS:
+        per_seed = _per_seed(results, run, seeds)
+        if not per_seed:
+            lines.append(f"| {run.label} | - | not run | | |")
+            continue
+        for i, s0 in enumerate(per_seed[0]):
+            cells = [seed[i] for seed in per_seed if i < len(seed)]
+            lines.append(f"| {run.label}{' (D <= 25 data)' if run.short else ''} | {s0.delay_steps} | "
+                         f"{np.nanmean([c.mean for c in cells]):+.4f} | "
+                         + ", ".join(f"{c.mean:+.4f} [{c.low:+.4f}, {c.high:+.4f}]" for c in cells)
+                         + f" | {s0.episodes} |")
+    return lines
+
+
+def cue_delay(ctx: Context) -> Claim:
+    from report.retention import context_retention
+
+    claim = Claim(7, "Longer-term context (the title claim), where remembering pays: the cue-delay task",
+                  "Title, sections 3.2 and 5: the multiple time-scales keep longer-term context; the slow upper "
+                  "layers hold what the robot went through after the input has forgotten it.",
+                  uses="every network of report/cue.py CUE_RUNS, each warm-started from the report's run of its "
+                       "model and seed and trained on cue-delay drives, at every seed; 7d: the old variant probe")
+    results = (ctx.cue or {}).get("runs", {})
+    seeds = ctx.cfg.seeds
+    budget = ctx.cfg.budget
+    claim.body += [
+        "On a cue-delay track a cue mark beside the line (left or right, drawn per pair) is followed D control steps "
+        "later by a probe mark on the same side; the controller never sees the marks (they lie beyond the line "
+        "sensors). Every drive has a twin, the same poses and actions read through the floor with each side "
+        "flipped. The *gain* at a probe's first frame is the error on its pixels given the twin's history minus "
+        "given the drive's own (report/memory.py): 0 for a network that keeps nothing of the cue. Networks are "
+        f"trained on {budget.cue_episodes} cue drives of {budget.cue_steps} steps ({budget.cue_train_steps} steps, "
+        f"batch {budget.cue_batch}, chunks of {budget.cue_window} frames so the gradient reaches from each probe "
+        f"back to its cue, lr {budget.cue_lr}) and scored on {budget.cue_test_episodes} held-out drives of other "
+        "tracks; an interval is the 95% t-interval over drives (each drive's events averaged first). The rules are "
+        "report/cue.py's docstring, fixed before the run.", ""]
+    if not results:
+        claim.verdicts.append(("the cue-delay experiment", OPEN, "not run"))
+    else:
+        verdicts, numbers = cue_verdicts(results, seeds)
+        claim.verdicts += verdicts
+        power, power_numbers = power_text(results, seeds)
+        numbers["power"] = power_numbers
+        claim.numbers["cue"] = numbers
+        claim.body += cue_table(results, seeds) + ["", power, ""]
+        claim.body += [f"![gain against delay](figures/{gain_figure(ctx, results)})", ""]
+        if numbers["learned_taus"]["long"]:
+            claim.body += [f"![learned tau](figures/{tau_figure(ctx, numbers['learned_taus']['long'], numbers['learned_taus']['short'])})", ""]
+        cpu = sum(h[-1].get("cpu_seconds") or 0 for h in (r.get("history") or [{}] for r in results.values()) if h)
+        claim.body += [f"Training the cue networks cost {cpu / 60:.1f} CPU-minutes in all.", ""]
+    old = context_retention(ctx)
+    claim.verdicts += [(f"7d. {s}", v, e) for s, v, e in old.verdicts]
+    claim.numbers["variant_probe"] = old.numbers
+    claim.body += ["### 7d. The old design: which stadium track was just driven (no reward for remembering)", ""] + old.body
+    return claim
