@@ -222,6 +222,21 @@ class Dataset:
         return Windows(self, index, length)
 
     # --- identity -------------------------------------------------------------------------------
+    def array_hashes(self) -> dict[str, str]:
+        """{data/ or meta/ key: the first 16 hex digits of the sha256 of its committed bytes}: where two
+        datasets of different fingerprints part (`linetracer-inspect --hashes`)."""
+        out = {}
+        for prefix, group in (("meta/", self.meta), ("data/", self.data)):
+            for key in sorted(group):
+                arr = np.ascontiguousarray(group[key])
+                out[prefix + key] = hashlib.sha256(f"{arr.dtype.str}:{arr.shape}".encode() + arr.tobytes()).hexdigest()[:16]
+        return out
+
+    def episode_hashes(self, i: int) -> dict[str, str]:
+        """{data key: the first 16 hex digits of the sha256 of episode `i`'s frames of it}."""
+        return {key: hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:16]
+                for key, arr in sorted(self.episode(i).items())}
+
     def fingerprint(self) -> str:
         """A stable hex digest of what the dataset holds: how each run recorded (its config without the
         planned episode count, which may still grow), the vocabularies and every committed array's

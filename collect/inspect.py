@@ -316,6 +316,12 @@ class InspectConfig:
     """Print the summary as JSON (for scripts) instead of a table."""
     verify: bool = False
     """First read every chunk and check its values; corrupt episodes are named and the exit status is 2."""
+    hashes: bool = False
+    """Add a hash of every array and of every episode's arrays (JSON keys "array_hashes", "episode_hashes"): two
+    datasets of different fingerprints compare key by key and episode by episode."""
+    against: str = ""
+    """Another dataset: print where the two first part (the first episode, array and step that differ, and by
+    how much), or that they hold the same data."""
 
     def __post_init__(self) -> None:
         if not str(self.path).strip():
@@ -326,10 +332,61 @@ def run(cfg: InspectConfig) -> dict:
     from collect.dataset import open_dataset
 
     checked = verify(cfg.path) if cfg.verify else None
-    summary = summarize(open_dataset(cfg.path))
+    ds = open_dataset(cfg.path)
+    summary = summarize(ds)
     if checked is not None:
         summary["verified"] = checked
+    if cfg.hashes:
+        summary["array_hashes"] = ds.array_hashes()
+        summary["episode_hashes"] = [ds.episode_hashes(i) for i in range(ds.num_episodes)]
+    if cfg.against:
+        summary["against"] = first_difference(ds, open_dataset(cfg.against))
     return summary
+
+
+def first_difference(a: Dataset, b: Dataset) -> dict:
+    """Where datasets `a` and `b` first part: the configs, the episode count, or the first episode (in order)
+    whose arrays differ, with the first differing step and the largest difference of each differing array."""
+    out: dict = {"other": str(b.path), "same_fingerprint": a.fingerprint() == b.fingerprint()}
+    configs_a = [{k: v for k, v in r["config"].items() if k != "episodes"} for r in a.runs]
+    configs_b = [{k: v for k, v in r["config"].items() if k != "episodes"} for r in b.runs]
+    if configs_a != configs_b:
+        out["configs_differ"] = True
+    for i in range(min(a.num_episodes, b.num_episodes)):
+        ea, eb = a.episode(i), b.episode(i)
+        differing = {}
+        for key in sorted(set(ea) | set(eb)):
+            if key not in ea or key not in eb:
+                differing[key] = {"missing_in": "this" if key not in ea else "other"}
+                continue
+            xa, xb = ea[key], eb[key]
+            if xa.shape != xb.shape:
+                differing[key] = {"shapes": [list(xa.shape), list(xb.shape)]}
+            elif not np.array_equal(xa, xb, equal_nan=xa.dtype.kind == "f"):
+                rows = (xa != xb).reshape(len(xa), -1).any(axis=1)
+                delta = np.abs(xa.astype(np.float64) - xb.astype(np.float64))
+                differing[key] = {"first_step": int(np.flatnonzero(rows)[0]), "steps": int(rows.sum()),
+                                  "max_abs": float(np.nanmax(delta))}
+        if differing:
+            out["first_episode"] = i
+            out["arrays"] = differing
+            return out
+    if a.num_episodes != b.num_episodes:
+        out["episodes"] = [a.num_episodes, b.num_episodes]
+    return out
+
+
+def format_difference(d: dict) -> str:
+    if "first_episode" not in d:
+        tail = f"; episodes {d['episodes'][0]} vs {d['episodes'][1]}" if "episodes" in d else ""
+        return f"against {d['other']}: the same episodes{tail}" + ("" if d["same_fingerprint"] else " (the run configs differ)")
+    parts = []
+    for key, v in d["arrays"].items():
+        if "first_step" in v:
+            parts.append(f"{key} from step {v['first_step']} ({v['steps']} steps, largest difference {v['max_abs']:.3g})")
+        else:
+            parts.append(f"{key} {v}")
+    return f"against {d['other']}: episode {d['first_episode']} is the first to differ: " + "; ".join(parts)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -339,6 +396,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _print_summary(cfg: InspectConfig) -> None:
     summary = run(cfg)
     print(json.dumps(summary, indent=2) if cfg.json else format_summary(summary))
+    if "against" in summary and not cfg.json:
+        print(format_difference(summary["against"]))
     if "verified" in summary and not cfg.json:
         v = summary["verified"]
         print(f"verified: {v['chunks']} chunks of {v['frames']} frames in {v['episodes']} episodes read, "
