@@ -35,6 +35,8 @@ from train.pipeline import collect_dataset, train_all
 
 CUE_DATA = {"train": "cue_train.zarr", "short": "cue_short.zarr", "test": "cue_test.zarr"}
 CUE_RESULTS = "cue.json"
+CUE_RECORDING = "cue_twin.rrd"
+"""A twin pair through the slow-tau network of the first seed (viz/twin_view.py)."""
 CUE_TEST_SEED_OFFSET = 1000
 """The held-out cue drives' data seed: the report's data seed plus this (other tracks, other drives)."""
 CUE_SHORT_SEED_OFFSET = 2000
@@ -102,7 +104,44 @@ def measure_cue(cfg: ReportConfig, data: dict[str, Path], cue: dict[str, Path]) 
         cache["runs"][name] = entry
         path.write_text(json.dumps(cache, indent=1, default=float))
         did = True
+    recording = Path(cfg.out) / CUE_RECORDING
+    shown = _find("slow").name(cfg.seeds[0])
+    if (did or not recording.exists()) and shown in cue:
+        record_twin_pair(recording, cue[shown] / "checkpoint.pt", test)
     return cache, did
+
+
+def record_twin_pair(path: Path, checkpoint: Path, test) -> Path:
+    """A Rerun recording (viz/twin_view.py) of the held-out drive with the most probe onsets and its twin
+    through the network of `checkpoint`: marks, predictions from each history, each layer's state apart."""
+    import torch
+
+    from collect import keys
+    from report.memory import event_gains, predictions
+    from viz.sink import open_recording
+    from viz.twin_view import log_twin_pair, twin_blueprint
+
+    episode = max(range(test.num_episodes), key=lambda e: len(test.probe_events(e)))
+    twins = twin_episodes(test, [episode])
+    model, _ = load_model(checkpoint)
+    own, other = predictions(model, twins.frames, twins.actions), predictions(model, twins.twin_frames, twins.actions)
+    gains = event_gains(own, other, twins)
+    actions = torch.from_numpy(np.ascontiguousarray(twins.actions, dtype=np.float32))
+    with torch.no_grad():
+        states, _ = model.trace(torch.from_numpy(twins.frames.astype(np.float32)).unsqueeze(2), actions)
+        twin_states, _ = model.trace(torch.from_numpy(twins.twin_frames.astype(np.float32)).unsqueeze(2), actions)
+    ep = test.episode(episode)
+    t = twins.frames.shape[1]
+    roles = {int(m): int(r) for m, r in zip(ep[keys.MARK][:t], ep[keys.MARK_ROLE][:t]) if m >= 0}
+    sink = open_recording("linetracer-report", "file", path, twin_blueprint(len(states)))
+    try:
+        log_twin_pair(sink.stream, frames=twins.frames[0], twin_frames=twins.twin_frames[0], predicted=own[0],
+                      twin_predicted=other[0], marks=twins.marks[0], twin_marks=twins.twin_marks[0], roles=roles,
+                      states=[s[0].numpy() for s in states], twin_states=[s[0].numpy() for s in twin_states],
+                      onsets=[e.onset for e in twins.events], gains=[float(g) for g in gains], dt_s=DT_S)
+    finally:
+        sink.close()
+    return path
 
 
 # --- claim 7 --------------------------------------------------------------------------------------
@@ -137,6 +176,21 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
                      f"keeps more of the cue than tau = 1 (gain higher by > {MARGIN} in every seed)", verdict,
                      "; ".join(f"{k}: gain minus tau = 1's, per seed " + ", ".join(f"{d:+.4f}" for d in v)
                                for k, v in diffs.items()) or "not run"))
+    # Not a rule fixed before the run (added after the first seed's numbers, labelled so): whether an effect of
+    # MARGIN is excluded, i.e. at every long delay and seed the candidate's upper bound minus tau = 1's lower
+    # bound is below MARGIN.
+    bounds = {}
+    for label, per_seed in candidates.items():
+        for summaries, ref in zip(per_seed, reference):
+            for s in summaries:
+                r = next((x for x in ref if x.delay_steps == s.delay_steps), None)
+                if s.delay_steps >= LONG_DELAY and r is not None:
+                    bounds.setdefault(label, []).append(s.high - r.low)
+    if bounds:
+        excluded = all(b < MARGIN for v in bounds.values() for b in v)
+        verdicts.append((f"7a, post hoc (not a rule fixed before the run): an advantage of {MARGIN} over tau = 1 at "
+                         f"delays >= {LONG_DELAY} is excluded by the intervals", HOLDS if excluded else OPEN,
+                         "largest upper bound of the difference " + ", ".join(f"{k}: {max(v):+.4f}" for k, v in bounds.items())))
     shares = {r.label: [{int(d): v for d, v in results[r.name(s)].get("layer_shares", {}).items()}
                         for s in seeds if r.name(s) in results] for r in (slow, learned)}
     lv, pairs = layer_verdict({k: v for k, v in shares.items() if v},
@@ -167,15 +221,24 @@ def power_text(results: dict, seeds) -> tuple[str, dict]:
             continue
         for summaries in _per_seed(results, run, seeds):
             if len(summaries) >= 2 and math.isfinite(summaries[0].mean) and summaries[0].mean > 0:
-                rows.append((summaries[0].mean, summaries[-1].sd, summaries[-1].episodes))
+                # The spread of a real gain across drives is the shortest delay's (where there is one); the
+                # longest delay's is used when larger.
+                rows.append((summaries[0].mean, float(np.nanmax([summaries[0].sd, summaries[-1].sd])),
+                             summaries[-1].episodes, (summaries[-1].high - summaries[-1].low) / 2))
     if not rows:
         return "No network's gain at the shortest delay was above 0: no power calculation.", {}
     effect = float(np.median([r[0] for r in rows]))
     sd = float(np.nanmax([r[1] for r in rows])) if any(math.isfinite(r[1]) for r in rows) else math.nan
     have = min(r[2] for r in rows)
     need = episodes_for_power(effect, sd) if math.isfinite(sd) else 0
-    text = (f"**Power**: the median gain at the shortest delay is {effect:.4f}; the largest episode-level sd at the "
-            f"longest delay is {sd:.4f}; a 95% interval of half-width {effect / 2:.4f} there needs {need} held-out "
+    widest = float(np.nanmax([r[3] for r in rows]))
+    largest = max(rows, key=lambda r: r[0])
+    need_largest = episodes_for_power(largest[0], largest[1]) if math.isfinite(largest[1]) else 0
+    text = (f"**Power**: the longest delay's measured interval half-width is at most {widest:.4f} over {have} drives, "
+            f"against gains of {min(r[0] for r in rows):.4f}-{largest[0]:.4f} at the shortest. Planned from the shortest "
+            f"delay's spread: the largest gain there ({largest[0]:.4f}, sd {largest[1]:.4f}) needs {need_largest} drives; "
+            f"the median gain at the shortest delay is {effect:.4f}; the largest episode-level sd (of the "
+            f"shortest or the longest delay) is {sd:.4f}; a 95% interval of half-width {effect / 2:.4f} there needs {need} held-out "
             f"drives (n >= (2 t sd / gain)^2), and {have} are scored: a gain of the shortest delay's size "
             + ("would be found at the longest." if have >= need else "could be missed at the longest (too few drives)."))
     return text, {"effect": effect, "sd_longest": sd, "needed": need, "have": have}
@@ -272,7 +335,10 @@ def cue_delay(ctx: Context) -> Claim:
         if numbers["learned_taus"]["long"]:
             claim.body += [f"![learned tau](figures/{tau_figure(ctx, numbers['learned_taus']['long'], numbers['learned_taus']['short'])})", ""]
         cpu = sum(h[-1].get("cpu_seconds") or 0 for h in (r.get("history") or [{}] for r in results.values()) if h)
-        claim.body += [f"Training the cue networks cost {cpu / 60:.1f} CPU-minutes in all.", ""]
+        claim.body += [f"Training the cue networks cost {cpu / 60:.1f} CPU-minutes in all. `{CUE_RECORDING}` (open it "
+                       "with `rerun`) shows a held-out twin pair through the slow-tau network of the first seed: "
+                       "both drives' frames with their marks, the predictions from each history, and how far each "
+                       "layer's state has parted between them.", ""]
     old = context_retention(ctx)
     claim.verdicts += [(f"7d. {s}", v, e) for s, v, e in old.verdicts]
     claim.numbers["variant_probe"] = old.numbers

@@ -54,6 +54,7 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     statements = [v["statement"] for v in seven["verdicts"]]
     assert statements[0].startswith("power control") and [s[:3] for s in statements[1:4]] == ["7a.", "7b.", "7c."]
     assert any(s.startswith("7d.") for s in statements) and "cue_gain.png" in text
+    assert (quick_report / "cue_twin.rrd").stat().st_size > 10_000
 
 
 def test_second_run_reuses_data_models_and_evaluation(quick_report):
