@@ -43,13 +43,14 @@ def _grads(loss: torch.Tensor, model: torch.nn.Module) -> dict[str, torch.Tensor
 
 
 def _assert_same_grads(expected: dict, got: dict) -> None:
-    """Each gradient to 1e-5 of its own largest entry, or of a thousandth of the largest of all: a one-entry
+    """Each gradient to 5e-5 of its own largest entry, or of a thousandth of the largest of all: a one-entry
     bias whose gradient is a sum that nearly cancels differs more than that, relatively, between two
-    summation orders (they differ in the float rounding of every term)."""
+    summation orders (they differ in the float rounding of every term). 1e-5 failed about one run in ten on
+    the tau1 case (oneDNN's summation order varies between runs); a wrong term would be off by far more."""
     overall = max(float(g.abs().max()) for g in expected.values())
     for name, g in expected.items():
         scale = max(float(g.abs().max()), 1e-3 * overall, 1e-12)
-        torch.testing.assert_close(got[name] / scale, g / scale, rtol=0, atol=1e-5, msg=name)
+        torch.testing.assert_close(got[name] / scale, g / scale, rtol=0, atol=5e-5, msg=name)
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
