@@ -18,6 +18,7 @@ from collect import keys
 from collect.dataset import open_dataset
 from collect.store import is_url
 from commandline import run_command
+from collect.config import cue_config, family_config
 from robot import CameraSpec, CarSpec, LineSensorSpec, make_track
 from viz.dataset_view import dataset_blueprint, log_episode
 from commandline import RerunFlag
@@ -47,7 +48,11 @@ def run(cfg: ViewConfig) -> Path | None:
         raise ValueError(f"--episode must be in 0..{dataset.num_episodes - 1}, got {cfg.episode}")
     info = dataset.episode_info(cfg.episode)
     ep = dataset.episode(cfg.episode)
-    track = make_track(info["track"], seed=max(info["track_seed"], 0))
+    run_config = dataset.runs[info["run"]]["config"]
+    # The track as it was recorded: a procedural family or cue layout of its run, the defaults otherwise.
+    track = make_track(info["track"], seed=max(info["track_seed"], 0),
+                       family=family_config(run_config["family"]) if "family" in run_config else None,
+                       cue=cue_config(run_config["cue"]) if "cue" in run_config else None)
     camera, car = CameraSpec(), CarSpec()
     stem = str(cfg.path).rstrip("/")
     stem = stem.rsplit("/", 1)[-1] if is_url(stem) else stem  # a URL is no local directory to write beside
