@@ -1,6 +1,7 @@
 """The report's claims, in order (CLAIMS), and claims 1, 4 and 6: prediction quality, scenario coding and
 ego-motion. Claims 2 (report/layers.py), 3 (report/variants.py), 5 (report/attention.py) and 7, the title
-claim (report/retention.py), have modules of their own; every module states its verdict rules.
+claim (the cue-delay experiment: report/cue.py's rules, report/cue_stage.py; its old variant probe, 7d:
+report/retention.py), have modules of their own; every module states its verdict rules.
 
 Rules of claim 4, fixed here before any number (each held-out episode is one sample: its steps share one
 state's history, so counting them as independent would make any small bias "far above chance"):

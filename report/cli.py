@@ -104,7 +104,7 @@ def render(cfg: ReportConfig, dataset, results: list, timings: dict[str, float],
         "comparison over seeds (`report/context.py`) holds when every seed goes the claimed way (a ratio by at "
         "least 1%), does not hold when the mean goes the other way, and is inconclusive in between; the rules "
         "of claims 2, 3, 5 and 7 are in the docstrings of `report/layers.py`, `report/variants.py`, "
-        "`report/attention.py` and `report/retention.py`. A claim read off a dead layer is inconclusive.",
+        "`report/attention.py`, `report/cue.py` (7a-7c) and `report/retention.py` (7d). A claim read off a dead layer is inconclusive.",
         "- **Networks**: MT-AFA-PredNet with Table 1's preset (3 layers, tau 1.0/1.1/1.3) unless a claim says "
         "otherwise; section 4.2's 2-layer network is the `two_layer` preset (tau 1.0/1.3). Each claim names "
         "the ones it reads.",
