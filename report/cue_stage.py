@@ -213,8 +213,9 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
 
 
 def power_text(results: dict, seeds) -> tuple[str, dict]:
-    """The power calculation: the held-out drives a gain the size of the shortest delay's would need at the
-    longest delay, from the measured episode-level sd there."""
+    """The power calculation: the held-out drives a gain the size of the shortest delay's would need to be found
+    (from the larger of the shortest and the longest delay's episode-level sd), and the long delays' measured
+    interval widths."""
     rows = []
     for run in CUE_RUNS:
         if run.short:
@@ -234,14 +235,15 @@ def power_text(results: dict, seeds) -> tuple[str, dict]:
     widest = float(np.nanmax([r[3] for r in rows]))
     largest = max(rows, key=lambda r: r[0])
     need_largest = episodes_for_power(largest[0], largest[1]) if math.isfinite(largest[1]) else 0
-    text = (f"**Power**: the longest delay's measured interval half-width is at most {widest:.4f} over {have} drives, "
-            f"against gains of {min(r[0] for r in rows):.4f}-{largest[0]:.4f} at the shortest. Planned from the shortest "
-            f"delay's spread: the largest gain there ({largest[0]:.4f}, sd {largest[1]:.4f}) needs {need_largest} drives; "
-            f"the median gain at the shortest delay is {effect:.4f}; the largest episode-level sd (of the "
-            f"shortest or the longest delay) is {sd:.4f}; a 95% interval of half-width {effect / 2:.4f} there needs {need} held-out "
-            f"drives (n >= (2 t sd / gain)^2), and {have} are scored: a gain of the shortest delay's size "
-            + ("would be found at the longest." if have >= need else "could be missed at the longest (too few drives)."))
-    return text, {"effect": effect, "sd_longest": sd, "needed": need, "have": have}
+    smallest = min(r[0] for r in rows)
+    text = (f"**Power** (planned): the shortest delay's gains run {smallest:.4f}-{largest[0]:.4f} (median {effect:.4f}) "
+            f"with an episode-level sd up to {sd:.4f}; n >= (2 t sd / gain)^2 held-out drives give a 95% interval of "
+            f"half the gain's width: {need} drives for the median gain, {need_largest} for the largest; {have} are "
+            f"scored. (Measured: at the longest delay every interval's half-width is at most {widest:.4f}, so a gain "
+            f"a tenth of the smallest shortest-delay gain, {smallest / 10:.4f}, would have excluded 0 "
+            + ("there.)" if widest < smallest / 10 else "there only where the spread stays this small.)"))
+    return text, {"effect": effect, "sd": sd, "needed": need, "needed_largest": need_largest, "have": have,
+                  "longest_half_width": widest}
 
 
 def gain_figure(ctx: Context, results: dict) -> str:

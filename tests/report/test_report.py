@@ -52,7 +52,8 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     assert "layer_shares" in cue["cue-mtafa-slow-s0"] and "layer_shares" not in cue["cue-mtafa-learned-short-s0"]
     seven = next(c for c in summary["claims"] if c["number"] == 7)
     statements = [v["statement"] for v in seven["verdicts"]]
-    assert statements[0].startswith("power control") and [s[:3] for s in statements[1:4]] == ["7a.", "7b.", "7c."]
+    assert statements[0].startswith("power control")
+    assert [s[:3] for s in statements if s[:3] in ("7a.", "7b.", "7c.")] == ["7a.", "7b.", "7c."]
     assert any(s.startswith("7d.") for s in statements) and "cue_gain.png" in text
     assert (quick_report / "cue_twin.rrd").stat().st_size > 10_000
 
