@@ -54,7 +54,10 @@ def collect_cue(cfg: ReportConfig) -> tuple[dict[str, Path], bool]:
     for part, (episodes, seed, cue) in parts.items():
         path, recorded = collect_dataset(CollectConfig(out=str(out / CUE_DATA[part]), variants="cue_delay",
                                                        episodes=episodes, steps=budget.cue_steps, seed=seed, cue=cue,
-                                                       workers=min(cfg.workers, 2), progress=cfg.progress))
+                                                       # a drive or two: in this process (starting
+                                                       # workers would cost more than they save)
+                                                       workers=0 if episodes <= 2 else min(cfg.workers, 2),
+                                                       progress=cfg.progress))
         paths[part], did = Path(path), did or recorded
     return paths, did
 

@@ -107,9 +107,11 @@ def event_gains(own: np.ndarray, twin: np.ndarray, twins: TwinEpisodes) -> np.nd
 
 def memory_gains(model: torch.nn.Module, twins: TwinEpisodes) -> np.ndarray:
     """(n events,) the gain of every onset event for `model`."""
-    own = predictions(model, twins.frames, twins.actions)
-    twin = predictions(model, twins.twin_frames, twins.actions)
-    return event_gains(own, twin, twins)
+    # Drives and twins in one batch: a step at batch 2E costs little more than at E.
+    both = predictions(model, np.concatenate([twins.frames, twins.twin_frames]),
+                       np.concatenate([twins.actions, twins.actions]), batch=32)
+    e = len(twins.frames)
+    return event_gains(both[:e], both[e:], twins)
 
 
 # Two-sided 95% Student t quantiles by degrees of freedom (1..30); above, the normal's 1.96 is within 2%.
@@ -237,8 +239,12 @@ def layer_shares(model: torch.nn.Module, twins: TwinEpisodes) -> dict[int, list[
     wanted: dict[int, list[int]] = {}
     for event, mid in zip(events, mids):
         wanted.setdefault(event.episode, []).append(mid)
-    own_states = _states_at(model, frames, actions, wanted)
-    twin_states = _states_at(model, twin_frames, actions, wanted)
+    # The drives' and the twins' states in one pass (rows E.. are the twins).
+    e = len(twins.frames)
+    states = _states_at(model, torch.cat([frames, twin_frames]), torch.cat([actions, actions]),
+                        {**wanted, **{row + e: steps for row, steps in wanted.items()}})
+    own_states = {(row, step): states[(row, step)] for row, steps in wanted.items() for step in steps}
+    twin_states = {(row, step): states[(row + e, step)] for row, steps in wanted.items() for step in steps}
     # Continue every event from its mid-gap with the drive's own frames, events of one length in one batch.
     numerators: dict[int, np.ndarray] = {}
     denominators: dict[int, float] = {}

@@ -13,7 +13,9 @@ COMMON = ["--steps", "4", "--window", "6", "--eval-every", "2", "--rerun", "none
           "--no-progress", "--seed", "3"]
 
 
-@pytest.mark.parametrize("model", ["mtafa", "lstm_action"])
+# MT-AFA-PredNet only: its fused sequence function is what DDP must see through (a plain module like the LSTM
+# baselines has nothing of its own there, and each case costs two torchrun start-ups)
+@pytest.mark.parametrize("model", ["mtafa"])
 def test_two_ranks_of_batch_b_match_one_process_of_batch_2b(tiny_dataset, tmp_path, model):
     single, ranks = tmp_path / "single", tmp_path / "ranks"
     assert main(["--data", str(tiny_dataset), "--out", str(single), "--batch", "4", "--model", model, *COMMON]) == 0
