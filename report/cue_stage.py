@@ -73,7 +73,9 @@ def _train_config(cfg: ReportConfig, run: CueRun, seed: int, data: dict[str, Pat
     return TrainConfig(data=data["short" if run.short else "train"], out=Path(cfg.out) / "runs" / run.name(seed),
                        steps=budget.cue_train_steps, seed=seed, model=run.model, preset=run.preset,
                        head=MODEL_HEADS.get(run.model, ""), batch=budget.cue_batch, window=budget.cue_window,
-                       lr=budget.cue_lr, eval_every=max(budget.cue_train_steps // 2, 1), log_every=0, rerun="none",
+                       lr=budget.cue_lr, log_every=0,
+                       # two validations of a real run, one at the end of a smoke run's few steps
+                       eval_every=budget.cue_train_steps // 2 if budget.cue_train_steps >= 100 else budget.cue_train_steps, rerun="none",
                        init_from=str(source / "checkpoint.pt") if source is not None else "", threads=1,
                        progress=False)
 
@@ -81,7 +83,9 @@ def _train_config(cfg: ReportConfig, run: CueRun, seed: int, data: dict[str, Pat
 def train_cue(cfg: ReportConfig, data: dict[str, Path], runs: dict[str, Path]) -> tuple[dict[str, Path], bool]:
     """Train the cue networks not trained yet ({run name: run dir}, whether this call trained any)."""
     configs = {run.name(seed): _train_config(cfg, run, seed, data, runs) for run, seed in cue_runs(cfg)}
-    trained = train_all(list(configs.values()), processes=cfg.workers, progress=False)
+    # A few steps each (the quick budget): in this process, where a spawned trainer's start-up would cost more.
+    processes = 1 if cfg.budget.cue_train_steps <= 10 else cfg.workers
+    trained = train_all(list(configs.values()), processes=processes, progress=False)
     return {name: Path(c.out) for name, c in configs.items()}, bool(trained)
 
 
