@@ -141,12 +141,14 @@ def _configs(tmp: Path) -> list:
     from collect.view import ViewConfig
     from live.config import LiveConfig
     from robot import FamilyConfig
+    from robot.cue import CueDelayConfig
     from train.config import TrainConfig
     from train.evaluate import EvalConfig
 
     return [
         CollectConfig(out=str(tmp / "d.zarr"), variants="base,procedural", episodes=3, workers=0, explore=False,
                       family=FamilyConfig(width_m=(0.02, 0.03))),
+        CollectConfig(out=str(tmp / "c.zarr"), variants="cue_delay", cue=CueDelayConfig(delays_steps=(10, 25))),
         TrainConfig(data=str(tmp / "d.zarr"), out=tmp / "run", steps=7, model="lstm", val_variants=("base",),
                     split="variant", rerun="file x.rrd", progress=False),
         EvalConfig(checkpoint=tmp / "run", data=str(tmp / "d.zarr"), out=tmp / "e.json",
