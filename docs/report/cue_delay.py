@@ -15,9 +15,10 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 from report.cue import CUE_RUNS
-from report.cue_stage import cue_table, cue_verdicts, power_text
+from report.cue_stage import cue_table, cue_verdicts, gain_figure, power_text, tau_figure
 
 NAMES = {("table1", False): "table1", ("slow", False): "slow", ("learned", False): "learned", ("tau1", False): "tau1",
          ("slow_cell", False): "slowcell", ("learned", True): "learnedshort"}
@@ -62,7 +63,11 @@ def main(root: str) -> None:
              "the action-free, LSTM and ConvLSTM baselines are not run.", "", "```bash", *COMMANDS, "```", "",
              "| verdict | | evidence |", "|---|---|---|"]
     lines += [f"| {s} | **{v}** | {e} |" for s, v, e in verdicts]
+    ctx = SimpleNamespace(cfg=SimpleNamespace(seeds=seeds), figure_dir=Path(__file__).parent / "figures")
+    gain = gain_figure(ctx, results)
+    taus = tau_figure(ctx, numbers["learned_taus"]["long"], numbers["learned_taus"]["short"])
     lines += ["", *cue_table(results, seeds), "", power, "",
+              f"![gain against delay](figures/{gain})", "", f"![learned tau](figures/{taus})", "",
               f"{len(results)} networks; training cost {cpu / 60:.1f} CPU-minutes in all (AMD EPYC, one thread each, "
               "two at a time on 2 cores beside other work).", "",
               "Learned taus (bottom first) after delays <= 100 / <= 25: "
