@@ -83,7 +83,7 @@ META_SPECS: dict[str, np.dtype] = {
 }
 
 # --- per episode, what its track draws: meta/<key>, shape (E,) ------------------------------------
-# Computed from the episode's track (see `collect.tracks.track_facts`), for every variant. Stores
+# Computed from the episode's track (see `collect.config.track_facts`), for every variant. Stores
 # written before these keys existed lack the arrays: readers skip them, a writer adds them with
 # TRACK_FACT_UNKNOWN for the episodes already there.
 LINE_WIDTH = "line_width_m"  # painted width of the main line

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from collect import keys
-from collect.config import NO_TRACK_SEED, EpisodeTask
-from collect.tracks import track_facts
+from collect.config import NO_TRACK_SEED, EpisodeTask, track_facts
 from collect.twins import TWIN_VARIANT, cue_side_mask, drive_twins
 from envs import ControllerPolicy, LineTracerEnv, run_episode
 from commandline import interrupts_held
@@ -56,7 +55,7 @@ class EpisodeRecord:
     # Position in the collection plan; the writer checks it against the next index to commit.
     episode_index: int = -1
     run: int = 0
-    # What the episode's track draws, by `keys.TRACK_FACT_SPECS` key (see `collect.tracks.track_facts`);
+    # What the episode's track draws, by `keys.TRACK_FACT_SPECS` key (see `collect.config.track_facts`);
     # a key left out is stored as unknown (`keys.TRACK_FACT_UNKNOWN`).
     track_facts: dict[str, float | int] = field(default_factory=dict)
     # Its track's cue sides (`keys.CUE_SIDES`, `collect.twins.cue_side_mask`); NO_CUE_SIDES without pairs.

@@ -217,12 +217,12 @@ class LineTracerEnv(gym.Env):
         self.lost_line_timeout_s = float(lost_line_timeout_s)
         self.cross_track_penalty = float(cross_track_penalty)
         if isinstance(family, dict):
-            family = FamilyConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in family.items()})
+            family = FamilyConfig.from_dict(family)
         if family is not None and not isinstance(family, FamilyConfig):
             raise ValueError(f"family must be a robot.FamilyConfig, a dict of its fields or None, got {family!r}")
         self.family = family
         if isinstance(cue, dict):
-            cue = CueDelayConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in cue.items()})
+            cue = CueDelayConfig.from_dict(cue)
         if cue is not None and not isinstance(cue, CueDelayConfig):
             raise ValueError(f"cue must be a robot.CueDelayConfig, a dict of its fields or None, got {cue!r}")
         self.cue = cue

@@ -170,8 +170,7 @@ def measure(model, twins, shares: bool = True) -> dict:
     if shares and layered:
         out["layer_shares"] = {str(d): v for d, v in layer_shares(model, twins).items()}
     if hasattr(model, "taus"):
-        taus = model.taus
-        out["taus"] = [float(t) for t in (taus() if callable(taus) else taus)]
+        out["taus"] = [float(t) for t in model.taus]
     return out
 
 

@@ -124,14 +124,14 @@ def record_twin_pair(path: Path, checkpoint: Path, test) -> Path:
     import torch
 
     from collect import keys
-    from report.memory import event_gains, predictions
+    from report.memory import event_gains, twin_predictions
     from viz.sink import open_recording
     from viz.twin_view import log_twin_pair, twin_blueprint
 
     episode = max(range(test.num_episodes), key=lambda e: len(test.probe_events(e)))
     twins = twin_episodes(test, [episode])
     model, _ = load_model(checkpoint)
-    own, other = predictions(model, twins.frames, twins.actions), predictions(model, twins.twin_frames, twins.actions)
+    own, other = twin_predictions(model, twins)
     gains = event_gains(own, other, twins)
     actions = torch.from_numpy(np.ascontiguousarray(twins.actions, dtype=np.float32))
     with torch.no_grad():

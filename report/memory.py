@@ -105,13 +105,18 @@ def event_gains(own: np.ndarray, twin: np.ndarray, twins: TwinEpisodes) -> np.nd
     return gains
 
 
-def memory_gains(model: torch.nn.Module, twins: TwinEpisodes) -> np.ndarray:
-    """(n events,) the gain of every onset event for `model`."""
-    # Drives and twins in one batch: a step at batch 2E costs little more than at E.
+def twin_predictions(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.ndarray, np.ndarray]:
+    """`predictions` over the drives and over their twins, (E, T, H, W) each: in one batch, since a step at
+    batch 2E costs little more than at E."""
     both = predictions(model, np.concatenate([twins.frames, twins.twin_frames]),
                        np.concatenate([twins.actions, twins.actions]), batch=32)
     e = len(twins.frames)
-    return event_gains(both[:e], both[e:], twins)
+    return both[:e], both[e:]
+
+
+def memory_gains(model: torch.nn.Module, twins: TwinEpisodes) -> np.ndarray:
+    """(n events,) the gain of every onset event for `model`."""
+    return event_gains(*twin_predictions(model, twins), twins)
 
 
 # Two-sided 95% Student t quantiles by degrees of freedom (1..30); above, the normal's 1.96 is within 2%.

@@ -134,6 +134,11 @@ class CueDelayConfig:
         _check_range("loop_radius_m", self.loop_radius_m, 0.5, 10.0)
         _check_range("corner_radius_m", self.corner_radius_m, 0.3, 2.0)
 
+    @classmethod
+    def from_dict(cls, stored: dict) -> CueDelayConfig:
+        """The inverse of `to_dict` (JSON lists back to tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 

@@ -113,6 +113,11 @@ class FamilyConfig:
                 f"FamilyConfig.wiggle_amplitude_m {self.wiggle_amplitude_m} with wiggle_wavelength_m "
                 f"{self.wiggle_wavelength_m} turns tighter than min_radius_m {self.min_radius_m}")
 
+    @classmethod
+    def from_dict(cls, stored: dict) -> FamilyConfig:
+        """The inverse of `to_dict` (JSON lists back to tuples)."""
+        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in stored.items()})
+
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
 

@@ -217,7 +217,7 @@ def test_a_store_without_track_facts_reads_and_gains_them_when_appended_to(fake_
 
 
 def test_the_facts_of_the_built_in_tracks():
-    from collect.tracks import track_facts
+    from collect.config import track_facts
 
     facts = {name: track_facts(make_track(name)) for name in ("base", "junction", "random")}
     assert facts["base"][keys.MIN_RADIUS] == pytest.approx(0.4)  # the stadium's end arcs
