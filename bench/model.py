@@ -4,6 +4,10 @@
   internals); median and p99 of 2000 calls after a warm-up. Goal for mtafa: <= 0.5 ms median.
 - Training: forward + backward + Adam step at batch 32 x T = 20 on two threads, in sequences/s.
   Goal for mtafa: >= 100 sequences/s. copy_last has nothing to train.
+- `--online-forms`: the mtafa online step in each form it can run in, interleaved block by block on one
+  thread: eager (`step_once`), the frozen TorchScript trace `linetracer-run` uses, and torch.compile
+  (inductor) with its Python and its C++ wrapper; per form the median, the ratio to the trace, the set-up
+  time and the largest difference from eager over the timed steps. Needs a C++ compiler for the compiled forms.
 - `--heads`: trains mtafa with the residual and the direct head on the same synthetic line sequences and
   compares their held-out error with copy-last-frame's.
 
@@ -22,6 +26,7 @@ from model import MODEL_NAMES, PRESETS, build_model
 from bench.args import ArgumentParser
 
 STEP_GOAL_MS = 0.5
+ONLINE_GOAL_MS = 0.3  # the training-speed issue's goal for the traced step
 TRAIN_GOAL_SEQ_S = 100.0
 
 
@@ -101,6 +106,63 @@ def training_seq_s(model: torch.nn.Module, batch: int, steps: int, iterations: i
     return max(rates)
 
 
+def online_forms(model: torch.nn.Module, steps: int, warmup: int, blocks: int = 5,
+                 compiled: bool = True) -> list[dict]:
+    """The online step of `model` (batch 1, no internals) in each form, timed interleaved: rows of form,
+    median_ms (the best block's), setup_s and max_diff (largest |output - eager output| over the last block)."""
+    from live.online import OnlineModel, _StepModule  # bench is the top layer; only this option needs live/
+    from model.interface import flatten_state
+
+    torch.set_num_threads(1)
+    model = model.eval()
+    frames, actions = synthetic_sequences(1, warmup + steps, seed=1)
+    with torch.no_grad():
+        leaves = flatten_state(model.init_state(1))[0]
+        spec = flatten_state(model.init_state(1))[1]
+        eager = _StepModule(model, spec, 0).eval()
+        eager(frames[:, 0], actions[:, 0], *leaves)  # builds the step's matrices, which torch.compile reads
+        forms = {"eager": (eager, 0.0)}
+        t0 = time.perf_counter()
+        online = OnlineModel(model, "traced", jit=True)
+        if online.traced:
+            forms["TorchScript trace (linetracer-run)"] = (online._plain, time.perf_counter() - t0)
+        if compiled:
+            import torch._inductor.config as inductor_config
+
+            for label, cpp in (("torch.compile", False), ("torch.compile, C++ wrapper", True)):
+                torch._dynamo.reset()
+                t0 = time.perf_counter()
+                try:
+                    with inductor_config.patch(cpp_wrapper=cpp):
+                        fn = torch.compile(_StepModule(model, spec, 0).eval(), dynamic=False, fullgraph=True)
+                        fn(frames[:, 0], actions[:, 0], *leaves)
+                except Exception as err:  # no compiler toolchain, or an inductor failure: reported, not fatal
+                    print(f"{label}: not available ({str(err).splitlines()[0][:120]})")
+                    continue
+                forms[label] = (fn, time.perf_counter() - t0)
+        reference = []
+        state = list(leaves)
+        for k in range(frames.shape[1]):
+            out = eager(frames[:, k], actions[:, k], *state)
+            reference.append(out)
+            state = list(out[1:])
+        best = {name: float("inf") for name in forms}
+        diff = {name: 0.0 for name in forms}
+        for _ in range(blocks):
+            for name, (fn, _) in forms.items():
+                state, times = list(leaves), []
+                for k in range(frames.shape[1]):
+                    start = time.perf_counter()
+                    out = fn(frames[:, k], actions[:, k], *state)
+                    times.append(time.perf_counter() - start)
+                    diff[name] = max(diff[name], max(float((a - b).abs().max()) for a, b in zip(out, reference[k])))
+                    state = list(out[1:])
+                times = sorted(times[warmup:])
+                best[name] = min(best[name], 1e3 * times[len(times) // 2])
+    return [{"form": name, "median_ms": best[name], "setup_s": setup, "max_diff": diff[name]}
+            for name, (_, setup) in forms.items()]
+
+
 def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) -> Iterator[dict]:
     """Train mtafa with each head on the same data; held-out errors against copy-last-frame, a row at a time."""
     train_frames, train_actions = synthetic_sequences(512, steps, seed=seed)
@@ -138,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--preset", default="table1", choices=sorted(PRESETS))
     parser.add_argument("--models", nargs="+", default=list(MODEL_NAMES), choices=MODEL_NAMES)
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (a smoke run, noisier figures)")
+    parser.add_argument("--online-forms", action="store_true",
+                        help="time mtafa's online step eager, traced and under torch.compile (minutes: compiles)")
     parser.add_argument("--heads", action="store_true", help="also compare the residual and the direct head")
     parser.add_argument("--head-iterations", type=int, default=1500, help="Adam steps per head")
     args = parser.parse_args(argv)
@@ -170,6 +234,17 @@ def main(argv: list[str] | None = None) -> int:
               f"training {rate:.0f} seq/s (goal >= {TRAIN_GOAL_SEQ_S:.0f}); "
               f"step with internals {internals_ms:.3f} ms")
     print(f"load average after: {os.getloadavg()[0]:.2f}")
+
+    if args.online_forms:
+        torch.manual_seed(0)
+        rows = online_forms(build_model("mtafa", config), step_count, warmup, compiled=not args.quick)
+        traced = next((r["median_ms"] for r in rows if r["form"].startswith("TorchScript")), None)
+        print(f"\nmtafa online step by form (batch 1, one thread, interleaved; goal <= {ONLINE_GOAL_MS} ms)")
+        print("\n| form | median (ms) | / trace | set-up (s) | max abs diff from eager |")
+        print("|---|---:|---:|---:|---:|")
+        for r in rows:
+            ratio = f"{r['median_ms'] / traced:.2f}" if traced else "-"
+            print(f"| {r['form']} | {r['median_ms']:.3f} | {ratio} | {r['setup_s']:.1f} | {r['max_diff']:.2g} |")
 
     if args.heads:
         iterations = 50 if args.quick else args.head_iterations

@@ -208,6 +208,13 @@ class MTAFAPredNet(nn.Module):
             return 1.0 / (1.0 + F.softplus(self.tau_logits))
         return self.gate_convs[0].weight.new_tensor([1.0 / tau for tau in self.config.taus])
 
+    def _step_inverse_taus(self) -> list[float]:
+        """`inverse_taus` as floats for `step_once`: fixed ones from the config (rounded as the float32 tensor
+        rounds them), so that a compiled step reads no tensor value; learned ones as they stand."""
+        if self.config.learn_taus:
+            return [float(v) for v in self.inverse_taus()]
+        return [float(torch.tensor(1.0 / tau, dtype=torch.float32)) for tau in self.config.taus]
+
     @property
     def taus(self) -> list[float]:
         """The time constants in use (learned ones as they stand)."""
@@ -216,8 +223,10 @@ class MTAFAPredNet(nn.Module):
     def _step_convs(self) -> Convs:
         """The convolutions for `step_once`, rebuilt when a parameter changed (an optimiser step, a load): the
         unrolled matrices cost more than a step. Under torch.jit.trace they are built inside the trace, which
-        torch.jit.freeze then folds into constants."""
-        if torch.jit.is_tracing():
+        torch.jit.freeze then folds into constants; torch.compile takes the ones the last eager step built."""
+        if torch.compiler.is_compiling() and self._step_cache is not None:
+            return self._step_cache[1]  # torch.compile: the matrices as constants (an eager step built them)
+        if torch.jit.is_tracing() or torch.compiler.is_compiling():
             return Convs(self._geometry, self._fused_parameters(), self._layer_shapes, backward=False)
         versions = tuple((id(p), p._version) for p in self.parameters())
         if self._step_cache is None or self._step_cache[0] != versions:
@@ -257,7 +266,7 @@ class MTAFAPredNet(nn.Module):
         (`step_once`), the same arithmetic to float rounding; otherwise the equations below, for autograd."""
         if not return_internals and not torch.is_grad_enabled():
             prediction, new = step_once(self._geometry, self._step_convs(), frame, self._attention(action),
-                                        [float(v) for v in self.inverse_taus()],
+                                        self._step_inverse_taus(),
                                         State(list(state.unit_outputs), list(state.cells), list(state.mixed),
                                               state.prediction))
             return prediction, PredNetState(tuple(new.units), tuple(new.cells), tuple(new.mixed), prediction), None
