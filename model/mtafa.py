@@ -40,6 +40,7 @@ State across chunks: `forward(frames, actions, state)` continues from the `Seque
 that ended at frames[:, 0], so training can run whole episodes in chunks (truncated BPTT, train/streams.py).
 """
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -65,6 +66,12 @@ class PredNetState(NamedTuple):
     """(B, C_l, h, w) R_l(t) (Eq 10)."""
     prediction: torch.Tensor
     """(B, C, H, W) X^_1(t), the prediction of the next frame to be scored."""
+
+
+@functools.lru_cache(maxsize=None)
+def _fixed_inverse_taus(taus: tuple[float, ...]) -> list[float]:
+    """1 / tau per layer, rounded as a float32 tensor rounds it (what `inverse_taus` holds)."""
+    return [float(torch.tensor(1.0 / tau, dtype=torch.float32)) for tau in taus]
 
 
 class MTAFAPredNet(nn.Module):
@@ -213,7 +220,7 @@ class MTAFAPredNet(nn.Module):
         rounds them), so that a compiled step reads no tensor value; learned ones as they stand."""
         if self.config.learn_taus:
             return [float(v) for v in self.inverse_taus()]
-        return [float(torch.tensor(1.0 / tau, dtype=torch.float32)) for tau in self.config.taus]
+        return _fixed_inverse_taus(tuple(self.config.taus))
 
     @property
     def taus(self) -> list[float]:

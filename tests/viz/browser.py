@@ -85,6 +85,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+SCREENSHOT_TIMEOUT_MS = 150_000
+
+
 def _wait_for_port(port: int, timeout_s: float = 30.0) -> None:
     deadline = time.monotonic() + timeout_s
     while True:
@@ -144,7 +147,9 @@ class Browser:
         """The page as an (H, W, 3) uint8 array (and a PNG at `path`)."""
         from PIL import Image
 
-        png = self.page.screenshot()
+        # Software WebGL on 2 shared cores can take longer than playwright's 30 s default to render a frame
+        # while the rest of the suite runs beside it: a wait bound, not a speed check.
+        png = self.page.screenshot(timeout=SCREENSHOT_TIMEOUT_MS)
         if path is not None:
             Path(path).write_bytes(png)
         return np.asarray(Image.open(io.BytesIO(png)).convert("RGB"))
