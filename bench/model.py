@@ -117,8 +117,7 @@ def online_forms(model: torch.nn.Module, steps: int, warmup: int, blocks: int = 
     model = model.eval()
     frames, actions = synthetic_sequences(1, warmup + steps, seed=1)
     with torch.no_grad():
-        leaves = flatten_state(model.init_state(1))[0]
-        spec = flatten_state(model.init_state(1))[1]
+        leaves, spec = flatten_state(model.init_state(1))
         eager = _StepModule(model, spec, 0).eval()
         eager(frames[:, 0], actions[:, 0], *leaves)  # builds the step's matrices, which torch.compile reads
         forms = {"eager": (eager, 0.0)}
