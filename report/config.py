@@ -74,6 +74,11 @@ class Budget:
     """Frames per chunk (report.cue.CUE_WINDOW): longer than the longest delay drove."""
     cue_lr: float = 5e-3
     """A warm start's learning rate: a third of a fresh run's."""
+    cue_onset_weight: float = 100.0
+    """linetracer-train --onset-weight of every claim-7 network: a mark's pixels in the frame where it enters the
+    view weigh 101 ordinary ones (a departure from the paper's loss). Without it (0) no network learned to keep
+    a cue out of view in 300 steps: every mean gain at D >= 25 between -0.0023 and +0.0007 in the first full
+    report with the experiment, against 0.20 at D = 25 for the slow_cell network with it (assets/model/RECIPE.md, cue runs)."""
     cue_networks: tuple[str, ...] = ()
     """The `report.cue.CUE_RUNS` trained (their names without the seed, e.g. "cue-mtafa-slow"); () every one."""
 

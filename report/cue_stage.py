@@ -73,7 +73,7 @@ def _train_config(cfg: ReportConfig, run: CueRun, seed: int, data: dict[str, Pat
     return TrainConfig(data=data["short" if run.short else "train"], out=Path(cfg.out) / "runs" / run.name(seed),
                        steps=budget.cue_train_steps, seed=seed, model=run.model, preset=run.preset,
                        head=MODEL_HEADS.get(run.model, ""), batch=budget.cue_batch, window=budget.cue_window,
-                       lr=budget.cue_lr, log_every=0,
+                       lr=budget.cue_lr, onset_weight=budget.cue_onset_weight, log_every=0,
                        # two validations of a real run, one at the end of a smoke run's few steps
                        eval_every=budget.cue_train_steps // 2 if budget.cue_train_steps >= 100 else budget.cue_train_steps, rerun="none",
                        init_from=str(source / "checkpoint.pt") if source is not None else "", threads=1,
@@ -330,7 +330,12 @@ def cue_delay(ctx: Context) -> Claim:
         f"batch {budget.cue_batch}, chunks of {budget.cue_window} frames so the gradient reaches from each probe "
         f"back to its cue, lr {budget.cue_lr}) and scored on {budget.cue_test_episodes} held-out drives of other "
         "tracks; an interval is the 95% t-interval over drives (each drive's events averaged first). The rules are "
-        "report/cue.py's docstring, fixed before the run.", ""]
+        "report/cue.py's docstring, fixed before the run.", "",
+        f"**A departure from the paper's loss**: the cue networks train with `--onset-weight {budget.cue_onset_weight:g}`, "
+        f"a mark's pixels in the frame where it enters the view weigh {budget.cue_onset_weight + 1:g} ordinary ones. A "
+        "probe's first frame is the only one where its cue pays, about 0.04% of the pixels: with the paper's loss "
+        "alone no network learned to keep a cue that has left the view (every mean gain at D >= 25 between -0.0023 "
+        "and +0.0007 in the first full report with the experiment). The validation next-frame error is the plain one.", ""]
     if not results:
         claim.verdicts.append(("the cue-delay experiment", OPEN, "not run"))
     else:

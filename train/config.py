@@ -61,6 +61,13 @@ class TrainConfig:
     prediction instead of the camera frame (soft, with the gradient through it) and scored on the true frames,
     so that it learns to roll out (the live loop's delay compensation, linetracer-eval's rollouts). The state
     carried to the next chunk is the one before the open-loop part, and the next chunk starts there."""
+    onset_weight: float = 0.0
+    """Extra weight of the pixels of a mark (robot/cue.py's cue-delay task) in the frame where it enters the
+    camera's view, from the dataset's labels: the loss adds onset_weight x the squared pixel error on those
+    pixels, averaged over every scored pixel like the frame MSE (so 100 makes an onset pixel weigh 101
+    ordinary ones). A departure from the paper's loss for the title-claim experiment (issue 19): a probe's
+    onset is the one frame where remembering its cue pays, about 0.04% of the pixels. 0: off (the paper's
+    loss); needs --sampling streams and a store with marks."""
     sampling: str = "streams"
     """streams: every batch row walks through an episode in consecutive chunks with the model's state carried
     between them (truncated backpropagation through time; the zero state only at an episode start), as the
@@ -138,6 +145,10 @@ class TrainConfig:
             raise ValueError(f"--upper-targets must be detached or trained, got {self.upper_targets!r}")
         if self.pixel_loss not in ("", "squared", "absolute"):
             raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
+        if not (math.isfinite(self.onset_weight) and self.onset_weight >= 0):
+            raise ValueError(f"--onset-weight must be a number >= 0, got {self.onset_weight}")
+        if self.onset_weight and self.sampling != "streams":
+            raise ValueError("--onset-weight needs --sampling streams")
         if self.grad_clip < 0 or self.log_every < 0:
             raise ValueError("--grad-clip and --log-every must be >= 0")
         rerun_words(self.rerun)

@@ -59,6 +59,19 @@ class EpisodeStreams:
             positions = rng.integers(0, np.maximum(chunks, 1)) * self.stride
             state = StreamState(episodes.astype(np.int64), positions.astype(np.int64))
         self.state = state
+        self.last_rows: np.ndarray | None = None
+        """(B, T) the dataset rows of the chunk `next` returned last."""
+
+    def onset_pixels(self) -> np.ndarray:
+        """(B, T, H, W) bool for the chunk `next` returned last: the pixels of the mark that enters the
+        camera's view at each frame (keys.MARK_ONSET, keys.MARK, keys.MARK_IMAGE), False where none does.
+        KeyError in a store without marks."""
+        rows, data = self.last_rows, self.dataset.data
+        if rows is None:
+            raise RuntimeError("onset_pixels before the first next()")
+        mark = data[keys.MARK][rows].astype(np.int16)  # (B, T)
+        entering = data[keys.MARK_ONSET][rows] & (mark != keys.NO_MARK)
+        return entering[..., None, None] & (data[keys.MARK_IMAGE][rows] == mark[..., None, None])
 
     def next(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(frames (B, T, H, W) uint8, actions (B, T, A) float32, restart (B,) bool): the next chunk of every
@@ -66,6 +79,7 @@ class EpisodeStreams:
         st = self.state
         restart = st.positions == 0
         rows = (self.dataset.episode_starts[st.episodes] + st.positions)[:, None] + np.arange(self.length)  # (B, T)
+        self.last_rows = rows
         frames = self.dataset.data[keys.IMAGE][rows]
         actions = self.dataset.data[keys.ACTION][rows]
         positions = st.positions + self.stride

@@ -190,6 +190,10 @@ class _Batches:
                  world: World, model: torch.nn.Module, device: torch.device, ckpt: dict | None) -> None:
         self.world, self.model, self.device = world, model, device
         self.streams, self.windows, self.carried = None, None, None
+        self.onset_weight, self.onsets = cfg.onset_weight, None
+        if cfg.onset_weight and keys.MARK_ONSET not in dataset.data:
+            raise ValueError(f"--onset-weight needs a store with marks (linetracer-collect --variants cue_delay); "
+                             f"{cfg.data} has none")
         global_batch = cfg.batch * world.size
         if cfg.sampling == "streams":
             saved = ckpt.get("streams") if ckpt is not None else None
@@ -215,6 +219,9 @@ class _Batches:
         frames, actions, restart = self.streams.next()
         mine = shard(np.arange(self.global_batch), self.world)
         frames, actions = _tensors(frames[mine], actions[mine], self.device)
+        if self.onset_weight:
+            # (B, T, 1, H, W) like the frames: where a mark enters the view (--onset-weight)
+            self.onsets = torch.from_numpy(self.streams.onset_pixels()[mine]).unsqueeze(2).to(self.device)
         restart = torch.from_numpy(restart[mine]).to(self.device)
         return frames, actions, carry_state(self.carried, self.fresh, restart)
 
@@ -247,6 +254,8 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
     loss = out.loss
     if cfg.open_loop:
         loss = _with_open_loop(batches.model, out, frames, actions, forced)
+    if cfg.onset_weight:
+        loss = loss + cfg.onset_weight * onset_term(out.predictions, tf_frames, batches.onsets[:, :forced])
     # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
     reported = mean_over_ranks(torch.cat([loss.detach()[None],
                                           out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
@@ -257,6 +266,13 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
             torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
         optimizer.step()
     return float(reported[0]), reported[1:].tolist()
+
+
+def onset_term(predictions: torch.Tensor, frames: torch.Tensor, onsets: torch.Tensor) -> torch.Tensor:
+    """The squared pixel error on the `onsets` pixels (B, T, C, H, W bool) of the scored frames (1..T-1),
+    averaged over every scored pixel (the frame MSE's normaliser): --onset-weight's term."""
+    squared = (predictions[:, 1:] - frames[:, 1:]) ** 2
+    return (squared * onsets[:, 1:]).sum() / squared.numel()
 
 
 def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: torch.Tensor,

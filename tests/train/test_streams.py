@@ -106,3 +106,69 @@ def test_cosine_schedule_falls_to_a_tenth():
     assert learning_rate(cfg, 50) == pytest.approx(0.0055)
     assert learning_rate(cfg, 100) == pytest.approx(0.001)
     assert learning_rate(TrainConfig(data="d", out="o", lr=0.01, lr_schedule="constant"), 999) == 0.01
+
+
+class _MarkedStore:
+    """The arrays EpisodeStreams reads, by hand: two episodes of 6 frames (4 x 3 pixels) with two marks."""
+
+    def __init__(self):
+        from collect import keys
+
+        n, shape = 12, (4, 3)
+        image = np.full((n, *shape), keys.NO_MARK, dtype=np.int16)
+        image[2, 0, 0] = 0  # mark 0 enters at row 2 (one pixel) and is still in view at row 3 (two)
+        image[3, 0:2, 0] = 0
+        image[9, 1, 2] = 5  # mark 5 enters at row 9 beside the still visible mark 4
+        image[9, 3, 1] = 4
+        image[8, 3, 1] = 4
+        mark = np.array([-1, -1, 0, 0, -1, -1, -1, -1, 4, 5, -1, -1], dtype=np.int16)
+        onset = np.zeros(n, dtype=bool)
+        onset[[2, 8, 9]] = True
+        self.data = {keys.IMAGE: np.zeros((n, *shape), np.uint8), keys.ACTION: np.zeros((n, 2), np.float32),
+                     keys.MARK_IMAGE: image, keys.MARK: mark, keys.MARK_ONSET: onset}
+        self.episode_starts, self.episode_lengths, self.path = np.array([0, 6]), np.array([6, 6]), "marked"
+
+
+def test_onset_pixels_are_the_pixels_of_the_mark_entering_the_view():
+    store = _MarkedStore()
+    streams = EpisodeStreams(store, np.arange(2), length=6, batch=2, rng=np.random.default_rng(0))
+    with pytest.raises(RuntimeError, match="before the first"):
+        streams.onset_pixels()
+    streams.next()
+    mask = streams.onset_pixels()
+    assert mask.shape == (2, 6, 4, 3) and mask.dtype == bool
+    for b, start in enumerate(streams.last_rows[:, 0]):
+        expected = np.zeros((6, 4, 3), dtype=bool)
+        if start == 0:
+            expected[2, 0, 0] = True  # only the entering frame, not the next one where the mark grows
+        else:
+            expected[2, 3, 1] = True  # mark 4 at its onset (row 8)
+            expected[3, 1, 2] = True  # row 9: mark 5 enters; mark 4, still in view, is not counted
+        np.testing.assert_array_equal(mask[b], expected)
+
+
+def test_the_onset_term_adds_only_the_onset_pixels_error_over_every_scored_pixel():
+    from train.trainer import onset_term
+
+    torch.manual_seed(0)
+    predictions = torch.rand(2, 5, 1, 4, 3, requires_grad=True)
+    frames = torch.randint(0, 2, (2, 5, 1, 4, 3)).float()
+    onsets = torch.zeros(2, 5, 1, 4, 3, dtype=torch.bool)
+    assert onset_term(predictions, frames, onsets).item() == 0.0
+    onsets[1, 3, 0, 2, 1] = True
+    onsets[0, 0, 0, 0, 0] = True  # frame 0 is never scored
+    term = onset_term(predictions, frames, onsets)
+    expected = (predictions[1, 3, 0, 2, 1] - frames[1, 3, 0, 2, 1]) ** 2 / (2 * 4 * 4 * 3)
+    assert term.item() == pytest.approx(expected.item())
+    term.backward()
+    assert int((predictions.grad != 0).sum()) == 1
+
+
+def test_onset_weight_refuses_a_store_without_marks_and_window_sampling(tiny_dataset, tmp_path):
+    with pytest.raises(ValueError, match="needs a store with marks"):
+        run(TrainConfig(data=str(tiny_dataset), out=tmp_path / "w", steps=1, onset_weight=10, rerun="none",
+                        progress=False, threads=1))
+    with pytest.raises(ValueError, match="sampling streams"):
+        TrainConfig(data="d", out="o", onset_weight=10, sampling="windows")
+    with pytest.raises(ValueError, match="onset-weight"):
+        TrainConfig(data="d", out="o", onset_weight=-1.0)
