@@ -22,6 +22,10 @@ mean gain over the held-out drives, each drive's events averaged first):
   inconclusive when no delay's interval excludes 0;
 - 7c, learned time constants follow the data: the learned top layer's tau is larger (by MIN_EFFECT, 1%) when the
   longest delay of the training drives is 100 steps than when it is 25, in every seed; does not hold when the mean is not larger by that 1%;
+- 7e, the MTRNN form (`slow_cell`, the cell leaks too: a departure from the paper's Eq 9) by 7a's rule against
+  tau = 1; its evidence also gives its difference from the paper's form (`slow`). Added with the onset-weighted
+  loss (report/config.py `Budget.cue_onset_weight`), after one seed of a reduced run from the shipped model and
+  before any number of the report's own networks;
 - a network's retention is the largest delay whose interval excludes 0 (0: none).
 The old design of this claim (a probe of the stadium variant after the variant region, where nothing pays for
 remembering) stays as 7d (report/retention.py).

@@ -205,6 +205,18 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
     verdicts.append(("7b. the top layer carries more of the kept gain than layer 1 (state swap at mid-gap)", lv,
                      "; ".join(f"{k}: (layer 1, top) shares " + ", ".join(f"({b:.2f}, {t:.2f})" for b, t in v)
                                for k, v in pairs.items() if v) or "no delay's gain interval excludes 0"))
+    mtrnn = _find("slow_cell")
+    mtrnn_seeds, slow_seeds = _per_seed(results, mtrnn, seeds), _per_seed(results, slow, seeds)
+    if reference and mtrnn_seeds:
+        form_verdict, form_diffs = title_verdict({mtrnn.label: mtrnn_seeds}, reference, powered)
+        versus_slow = title_verdict({mtrnn.label: mtrnn_seeds}, slow_seeds, True)[1][mtrnn.label] if slow_seeds else []
+        form_evidence = ("gain minus tau = 1's, per seed " + ", ".join(f"{d:+.4f}" for d in form_diffs[mtrnn.label])
+                         + ("; minus the paper's form (slow tau)'s " + ", ".join(f"{d:+.4f}" for d in versus_slow)
+                            if versus_slow else ""))
+    else:
+        form_verdict, form_evidence, form_diffs, versus_slow = OPEN, "not run", {}, []
+    seventh_e = (f"7e. with the MTRNN form (the cell leaks too; not the paper's Eq 9) the slow network keeps more "
+                     f"of the cue than tau = 1 at delays >= {LONG_DELAY} steps (7a's rule)", form_verdict, form_evidence)
     short = _find("learned", short=True)
     long_taus = [results[learned.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
     short_taus = [results[short.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
@@ -212,7 +224,9 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
                      f"{max(SHORT_DELAYS)}", learned_tau_verdict(long_taus, short_taus),
                      "top tau per seed " + ", ".join(f"{lo[-1]:.2f} vs {sh[-1]:.2f}" for lo, sh in zip(long_taus, short_taus))
                      if long_taus else "not run"))
+    verdicts.append(seventh_e)
     numbers = {"powered": powered, "differences": diffs, "layer_shares": pairs,
+               "mtrnn_form": {"minus_tau1": form_diffs.get(mtrnn.label, []), "minus_slow": versus_slow},
                "learned_taus": {"long": long_taus, "short": short_taus},
                "retention": {k: [results[r.name(s)]["retention"] for s in seeds if r.name(s) in results]
                              for k, r in ((r.label, r) for r in long_runs)}}

@@ -1,5 +1,7 @@
 """The cue-delay experiment's rules (report/cue.py), each able to fail, on hand-made summaries."""
 
+import pytest
+
 from report.context import FAILS, HOLDS, OPEN
 from report.cue import MARGIN, layer_verdict, learned_tau_verdict, power_control, retention, title_verdict
 from report.memory import DelaySummary
@@ -52,3 +54,24 @@ def test_learned_tau_must_grow_with_the_longest_delay_in_every_seed():
     assert learned_tau_verdict([[1.2, 3.0, 3.0], [1.1, 2.0, 4.0]], [[1.2, 3.0, 4.0], [1.1, 2.0, 5.0]]) == FAILS
     # Taus that stayed where they started (a run too short to move them) are no growth.
     assert learned_tau_verdict([[1.0, 2.0, 2.000001]] * 3, [[1.0, 2.0, 2.0]] * 3) == FAILS
+
+
+def test_claim_7_judges_the_mtrnn_form_by_the_title_rule_and_against_the_papers_form():
+    from dataclasses import asdict
+
+    from report.cue import CUE_RUNS
+    from report.cue_stage import cue_verdicts
+
+    def entry(means):
+        return {"delays": [asdict(s) for s in summaries(means)], "retention": 0, "taus": [1.0, 1.0, 1.0]}
+
+    gains = {"tau1": [0.2, 0.1, 0.01, 0.0], "slow": [0.2, 0.1, 0.01, 0.0],
+             "slow_cell": [0.2, 0.1, 0.01 + 2 * MARGIN, 3 * MARGIN]}
+    results = {run.name(seed): entry(gains.get(run.preset, [0.2, 0.1, 0.01, 0.0]))
+               for run in CUE_RUNS for seed in (0, 1)}
+    verdicts, numbers = cue_verdicts(results, (0, 1))
+    by_name = {statement.split(".")[0]: verdict for statement, verdict, _ in verdicts}
+    assert by_name["7e"] == HOLDS and by_name["7a"] == FAILS
+    assert numbers["mtrnn_form"]["minus_slow"] == pytest.approx([2.5 * MARGIN] * 2)
+    results["cue-mtafa-slow_cell-s1"] = entry(gains["slow"])  # one seed without the margin
+    assert {s.split(".")[0]: v for s, v, _ in cue_verdicts(results, (0, 1))[0]}["7e"] == OPEN
