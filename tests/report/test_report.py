@@ -9,6 +9,7 @@ from report.cli import main
 from report.context import FAILS, HOLDS, OPEN
 from report.pipeline import run_specs
 from report.config import ReportConfig
+from train.checkpoint import load_checkpoint
 
 
 # One seed: the pipeline end to end at a third of the default's cost (the rules over seeds: test_controls.py).
@@ -47,13 +48,17 @@ def test_quick_report_has_every_claim_figure_and_verdict(quick_report, capsys):
     assert all((quick_report / "runs" / s.name / "checkpoint.pt").exists() for s in specs)
     # Claim 7 is the cue-delay experiment end to end: twin stores, warm-started networks, their measures.
     cue = json.loads((quick_report / "cue.json").read_text())["runs"]
-    assert sorted(cue) == ["cue-mtafa-learned-s0", "cue-mtafa-learned-short-s0", "cue-mtafa-slow-s0", "cue-mtafa-tau1-s0"]
+    assert sorted(cue) == ["cue-mtafa-learned-s0", "cue-mtafa-learned-short-s0", "cue-mtafa-slow-s0",
+                           "cue-mtafa-slow_cell-s0", "cue-mtafa-tau1-s0"]
+    # trained with the onset-weighted loss, warm-started from the report's run
+    cue_cfg = load_checkpoint(quick_report / "runs" / "cue-mtafa-slow-s0" / "checkpoint.pt")["train_config"]
+    assert cue_cfg["onset_weight"] == 100.0 and cue_cfg["init_from"].endswith("mtafa-table1-s0/checkpoint.pt")
     assert all(entry["delays"] and "taus" in entry for entry in cue.values())
     assert "layer_shares" in cue["cue-mtafa-slow-s0"] and "layer_shares" not in cue["cue-mtafa-learned-short-s0"]
     seven = next(c for c in summary["claims"] if c["number"] == 7)
     statements = [v["statement"] for v in seven["verdicts"]]
     assert statements[0].startswith("power control")
-    assert [s[:3] for s in statements if s[:3] in ("7a.", "7b.", "7c.")] == ["7a.", "7b.", "7c."]
+    assert [s[:3] for s in statements if s[:3] in ("7a.", "7b.", "7c.", "7e.")] == ["7a.", "7b.", "7c.", "7e."]
     assert any(s.startswith("7d.") for s in statements) and "cue_gain.png" in text
     assert (quick_report / "cue_twin.rrd").stat().st_size > 10_000
 
