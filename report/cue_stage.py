@@ -270,7 +270,7 @@ def power_text(results: dict, seeds) -> tuple[str, dict]:
 def gain_figure(ctx: Context, results: dict) -> str:
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(6.4, 5.4))
     for run in CUE_RUNS:
         per_seed = _per_seed(results, run, ctx.cfg.seeds)
         if not per_seed:
@@ -283,10 +283,12 @@ def gain_figure(ctx: Context, results: dict) -> str:
             ax.fill_between(delays, np.nanmin(means, 0), np.nanmax(means, 0), alpha=0.15)
     ax.axhline(0, color="k", lw=0.6)
     ax.set_xscale("log")
+    # linear within +-0.01 (MARGIN), logarithmic beyond: the long delays' gains are 10-100x below the shortest's
+    ax.set_yscale("symlog", linthresh=MARGIN)
     ax.set_xlabel("cue-to-probe delay D (control steps of 0.02 s)")
     ax.set_ylabel("memory gain (probe-pixel MSE)")
     ax.set_title("Gain against delay: mean over seeds, band = range", fontsize=9)
-    ax.legend(fontsize=6, loc="upper right")
+    ax.legend(fontsize=6, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)  # below: the lines fill the axes
     return figures._save(fig, ctx.figure_dir, "cue_gain.png")
 
 
