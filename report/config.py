@@ -90,7 +90,7 @@ BUDGETS = {
                     probe_after_steps=40,
                     delay_tracks=("base",), delays=(15,), delay_laps=0, delay_max_steps=100,
                     cue_episodes=2, cue_test_episodes=2, cue_steps=1000, cue_train_steps=2, cue_batch=2,
-                    # the networks of 7a-7c only: the smoke run exercises every rule, not every baseline
+                    # the networks of 7a-7c and 7e only: the smoke run exercises every rule, not every baseline
                     cue_networks=("cue-mtafa-slow", "cue-mtafa-learned", "cue-mtafa-tau1", "cue-mtafa-slow_cell",
                                   "cue-mtafa-learned-short")),
     # The committed report: the default training budget of linetracer-train. 2000 steps (40 s, 10 m at

@@ -216,7 +216,7 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
     else:
         form_verdict, form_evidence, form_diffs, versus_slow = OPEN, "not run", {}, []
     seventh_e = (f"7e. with the MTRNN form (the cell leaks too; not the paper's Eq 9) the slow network keeps more "
-                     f"of the cue than tau = 1 at delays >= {LONG_DELAY} steps (7a's rule)", form_verdict, form_evidence)
+                 f"of the cue than tau = 1 at delays >= {LONG_DELAY} steps (7a's rule)", form_verdict, form_evidence)
     short = _find("learned", short=True)
     long_taus = [results[learned.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
     short_taus = [results[short.name(s)]["taus"] for s in seeds if learned.name(s) in results and short.name(s) in results]
@@ -349,7 +349,7 @@ def cue_delay(ctx: Context) -> Claim:
         "report/cue.py's docstring, fixed before the run.", "",
         f"**A departure from the paper's loss**: the cue networks train with `--onset-weight {budget.cue_onset_weight:g}`, "
         f"a mark's pixels in the frame where it enters the view weigh {budget.cue_onset_weight + 1:g} ordinary ones. A "
-        "probe's first frame is the only one where its cue pays, about 0.04% of the pixels: with the paper's loss "
+        "probe's first frame is the only one where its cue pays, its pixels are 0.01% of all pixels: with the paper's loss "
         "alone no network learned to keep a cue that has left the view (every mean gain at D >= 25 between -0.0023 "
         "and +0.0007 in the first full report with the experiment). The validation next-frame error is the plain one.", ""]
     if not results:

@@ -66,7 +66,7 @@ class TrainConfig:
     camera's view, from the dataset's labels: the loss adds onset_weight x the squared pixel error on those
     pixels, averaged over every scored pixel like the frame MSE (so 100 makes an onset pixel weigh 101
     ordinary ones). A departure from the paper's loss for the title-claim experiment (issue 19): a probe's
-    onset is the one frame where remembering its cue pays, about 0.04% of the pixels. 0: off (the paper's
+    onset is the one frame where remembering its cue pays, its pixels 0.01% of all. 0: off (the paper's
     loss); needs --sampling streams and a store with marks."""
     sampling: str = "streams"
     """streams: every batch row walks through an episode in consecutive chunks with the model's state carried
