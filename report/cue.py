@@ -100,6 +100,22 @@ def _at(summaries: list[DelaySummary], delay: int) -> DelaySummary | None:
     return next((s for s in summaries if s.delay_steps == delay), None)
 
 
+def _long_differences(summaries: list[DelaySummary], ref: list[DelaySummary]) -> tuple[list[float], int]:
+    """(the finite gain differences to `ref` at the long delays, how many long delays `summaries` has): one seed."""
+    long = [s.delay_steps for s in summaries if s.delay_steps >= LONG_DELAY]
+    diffs = [_at(summaries, d).mean - _at(ref, d).mean for d in long if _at(ref, d) is not None]
+    return [d for d in diffs if math.isfinite(d)], len(long)
+
+
+def long_delay_difference(seeds: list[list[DelaySummary]], reference: list[list[DelaySummary]]) -> list[float]:
+    """Per seed, a network's mean gain minus `reference`'s over the long delays (nan where none is finite)."""
+    means = []
+    for summaries, ref in zip(seeds, reference):
+        finite, _ = _long_differences(summaries, ref)
+        means.append(float(np.mean(finite)) if finite else math.nan)
+    return means
+
+
 def title_verdict(candidates: dict[str, list[list[DelaySummary]]], reference: list[list[DelaySummary]],
                   powered: bool) -> tuple[str, dict[str, list[float]]]:
     """7a from the candidates' (slow, learned) and the tau = 1 network's per-seed summaries; also each
@@ -107,15 +123,12 @@ def title_verdict(candidates: dict[str, list[list[DelaySummary]]], reference: li
     differences: dict[str, list[float]] = {}
     beats: dict[str, bool] = {}
     for name, seeds in candidates.items():
-        per_seed, every = [], True
+        every = True
         for summaries, ref in zip(seeds, reference):
-            long = [s.delay_steps for s in summaries if s.delay_steps >= LONG_DELAY]
-            diffs = [_at(summaries, d).mean - _at(ref, d).mean for d in long if _at(ref, d) is not None]
-            finite = [d for d in diffs if math.isfinite(d)]
-            per_seed.append(float(np.mean(finite)) if finite else math.nan)
-            every = every and bool(finite) and len(finite) == len(long) and all(d > MARGIN for d in finite)
-        differences[name] = per_seed
-        beats[name] = every and bool(per_seed)
+            finite, long = _long_differences(summaries, ref)
+            every = every and bool(finite) and len(finite) == long and all(d > MARGIN for d in finite)
+        differences[name] = long_delay_difference(seeds, reference)
+        beats[name] = every and bool(differences[name])
     if not powered:
         return OPEN, differences
     if any(beats.values()):

@@ -26,7 +26,7 @@ from report import figures
 from report.config import DT_S, MODEL_HEADS, ReportConfig
 from report.context import FAILS, HOLDS, OPEN, Claim, Context
 from report.cue import (CUE_RUNS, LONG_DELAY, MARGIN, SHORT_DELAYS, CueRun, layer_verdict, learned_tau_verdict,
-                        measure, power_control, summaries_of, title_verdict)
+                        long_delay_difference, measure, power_control, summaries_of, title_verdict)
 from report.memory import episodes_for_power, twin_episodes
 from robot.cue import CueDelayConfig
 from train.checkpoint import load_checkpoint, load_model
@@ -209,7 +209,7 @@ def cue_verdicts(results: dict, seeds) -> tuple[list[tuple[str, str, str]], dict
     mtrnn_seeds, slow_seeds = _per_seed(results, mtrnn, seeds), _per_seed(results, slow, seeds)
     if reference and mtrnn_seeds:
         form_verdict, form_diffs = title_verdict({mtrnn.label: mtrnn_seeds}, reference, powered)
-        versus_slow = title_verdict({mtrnn.label: mtrnn_seeds}, slow_seeds, True)[1][mtrnn.label] if slow_seeds else []
+        versus_slow = long_delay_difference(mtrnn_seeds, slow_seeds)
         form_evidence = ("gain minus tau = 1's, per seed " + ", ".join(f"{d:+.4f}" for d in form_diffs[mtrnn.label])
                          + ("; minus the paper's form (slow tau)'s " + ", ".join(f"{d:+.4f}" for d in versus_slow)
                             if versus_slow else ""))

@@ -190,7 +190,7 @@ class _Batches:
                  world: World, model: torch.nn.Module, device: torch.device, ckpt: dict | None) -> None:
         self.world, self.model, self.device = world, model, device
         self.streams, self.windows, self.carried = None, None, None
-        self.onset_weight, self.onsets = cfg.onset_weight, None
+        self.onset_weight = cfg.onset_weight
         if cfg.onset_weight and keys.MARK_ONSET not in dataset.data:
             raise ValueError(f"--onset-weight needs a store with marks (linetracer-collect --variants cue_delay); "
                              f"{cfg.data} has none")
@@ -211,19 +211,19 @@ class _Batches:
                 raise ValueError(f"--window {cfg.window} is longer than every training episode of {cfg.data}")
         self.rng, self.global_batch = rng, global_batch
 
-    def next(self) -> tuple[torch.Tensor, torch.Tensor, object]:
-        """(frames (B, T, 1, H, W), actions (B, T, A), the state to start from or None) of this rank."""
+    def next(self) -> tuple[torch.Tensor, torch.Tensor, object, torch.Tensor | None]:
+        """(frames (B, T, 1, H, W), actions (B, T, A), the state to start from or None, where a mark enters the
+        view (B, T, 1, H, W) bool with --onset-weight or None) of this rank."""
         if self.streams is None:
             js = self.rng.integers(0, len(self.windows), size=self.global_batch)
-            return (*_batch(self.windows, shard(js, self.world), self.device), None)
+            return (*_batch(self.windows, shard(js, self.world), self.device), None, None)
         frames, actions, restart = self.streams.next()
         mine = shard(np.arange(self.global_batch), self.world)
         frames, actions = _tensors(frames[mine], actions[mine], self.device)
-        if self.onset_weight:
-            # (B, T, 1, H, W) like the frames: where a mark enters the view (--onset-weight)
-            self.onsets = torch.from_numpy(self.streams.onset_pixels()[mine]).unsqueeze(2).to(self.device)
+        onsets = (torch.from_numpy(self.streams.onset_pixels()[mine]).unsqueeze(2).to(self.device)
+                  if self.onset_weight else None)
         restart = torch.from_numpy(restart[mine]).to(self.device)
-        return frames, actions, carry_state(self.carried, self.fresh, restart)
+        return frames, actions, carry_state(self.carried, self.fresh, restart), onsets
 
 
 # The cosine schedule ends at this fraction of the peak learning rate.
@@ -244,7 +244,7 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
     if optimizer is not None:
         for group in optimizer.param_groups:
             group["lr"] = learning_rate(cfg, step)
-    frames, actions, state = batches.next()
+    frames, actions, state, onsets = batches.next()
     forced = frames.shape[1] - cfg.open_loop  # teacher-forced frames
     tf_frames, tf_actions = frames[:, :forced], actions[:, :forced]
     out = trained(tf_frames, tf_actions) if state is None else trained(tf_frames, tf_actions, state)
@@ -255,7 +255,7 @@ def _train_step(cfg: TrainConfig, trained: torch.nn.Module, optimizer, params, b
     if cfg.open_loop:
         loss = _with_open_loop(batches.model, out, frames, actions, forced)
     if cfg.onset_weight:
-        loss = loss + cfg.onset_weight * onset_term(out.predictions, tf_frames, batches.onsets[:, :forced])
+        loss = loss + cfg.onset_weight * onset_term(out.predictions, tf_frames, onsets[:, :forced])
     # One reduction for the loss and the per-layer errors: every rank logs and checks the same.
     reported = mean_over_ranks(torch.cat([loss.detach()[None],
                                           out.layer_errors[:, 1:].detach().mean((0, 1))]), world)
