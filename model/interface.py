@@ -111,6 +111,25 @@ def carry_state(state: Any, fresh: Any, restart: torch.Tensor) -> Any:
     return type(state)(*carried) if hasattr(state, "_fields") else type(state)(carried)  # NamedTuple or tuple
 
 
+def batch_dims(model: Any) -> Any:
+    """Where each tensor of `model`'s state keeps its batch (the state's structure with an int per tensor): the
+    dimension in which `init_state(1)` and `init_state(2)` differ (0, but 1 for nn.LSTM's (1, B, hidden))."""
+    def dims(one, two):
+        if isinstance(one, torch.Tensor):
+            return next(d for d, (a, b) in enumerate(zip(one.shape, two.shape)) if a != b)
+        return [dims(a, b) for a, b in zip(one, two)]
+    return dims(model.init_state(1), model.init_state(2))
+
+
+def concat_states(states: list, dims: Any) -> Any:
+    """Several states (of any batch sizes) as one batch, in order; `dims` from `batch_dims`."""
+    first = states[0]
+    if isinstance(first, torch.Tensor):
+        return torch.cat(states, dims)
+    values = [concat_states([s[i] for s in states], dims[i]) for i in range(len(first))]
+    return type(first)(*values) if hasattr(first, "_fields") else type(first)(values)
+
+
 def detached(state: Any) -> Any:
     """The state with every tensor detached from the graph that made it (NamedTuples, tuples, lists)."""
     if isinstance(state, torch.Tensor):

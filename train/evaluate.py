@@ -20,7 +20,7 @@ import torch
 from collect import keys, open_dataset
 from collect.dataset import Dataset
 from commandline import run_command
-from model import ModelConfig, build_model
+from model import ModelConfig, batch_dims, build_model, concat_states
 from train.activity import layer_activity
 from train.internals import has_layers
 from train.checkpoint import load_model
@@ -71,66 +71,111 @@ class EvalConfig:
             raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
 
 
+def rollout_starts(steps: int, horizon: int, every: int) -> list[int]:
+    """The frames k where a rollout starts: every `every` steps from `every`, while k + horizon <= steps."""
+    return list(range(every, steps - horizon + 1, every))
+
+
+@torch.no_grad()
+def _through(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, starts: list[int]):
+    """frames (B, T, 1, H, W), actions (B, T, A) -> the predictions (B, T, 1, H, W) from the zero state, and
+    per start k the state S(k) (seen frames < k) with its prediction of frame k: one pass, in chunks ending at
+    the starts (consecutive chunks share a frame, predicted once)."""
+    chunks, at_starts, state, at = [], [], None, 0
+    for k in starts:
+        out = model(frames[:, at:k + 1], actions[:, at:k + 1], state)
+        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
+        state, at = out.state, k
+        at_starts.append((state, out.predictions[:, -1]))
+    if at < frames.shape[1] - 1 or state is None:
+        out = model(frames[:, at:], actions[:, at:], state)
+        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
+    return torch.cat(chunks, 1), at_starts
+
+
+@torch.no_grad()
+def _rollout_sums(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, starts: list[int],
+                  at_starts: list, horizon: int) -> np.ndarray:
+    """(feeds, horizon) squared-error sums of the rollouts from `_through`'s states, all in one batch
+    (start-major: rows s * B + b)."""
+    sums = np.zeros((len(ROLLOUT_FEEDS), horizon))
+    if not starts:
+        return sums
+    state = concat_states([s for s, _ in at_starts], batch_dims(model))
+    predicted = torch.cat([p for _, p in at_starts])  # (n B, C, H, W)
+    batch = frames.shape[0]
+    index = torch.tensor(starts).repeat_interleave(batch)
+    rows = torch.arange(batch).repeat(len(starts))
+
+    def squared(prediction: torch.Tensor, h: int) -> float:
+        return float(((prediction - frames[rows, index + h]) ** 2).sum((1, 2, 3)).double().sum())
+
+    step = model_step(model)
+    for mode, feed in enumerate(ROLLOUT_FEEDS):
+        sums[mode, 0] = squared(predicted, 0)
+        ahead = rollout(step, predicted, state, [actions[rows, index + h] for h in range(horizon - 1)], feed)
+        for h, p in enumerate(ahead, start=1):
+            sums[mode, h] = squared(p, h)
+    return sums
+
+
 @torch.no_grad()
 def rollout_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, horizon: int,
                    every: int) -> tuple[np.ndarray, np.ndarray, int]:
     """Squared-error sums per horizon (soft, binary feedback) over rollouts of one episode.
 
-    frames (T, 1, H, W), actions (T, A). At start k the model has seen frames 0..k-1 and predicts frame
-    k (horizon 1); each further step feeds its own prediction back as the frame, with the true action
-    (`train.scoring.rollout`).
+    frames (T, 1, H, W), actions (T, A). At start k (`rollout_starts`) the model has seen frames 0..k-1 and
+    predicts frame k (horizon 1); each further step feeds its own prediction back as the frame, with the true
+    action (`train.scoring.rollout`). The states at the starts come from one pass over the episode, and every
+    start's rollout runs in one batch (a step at batch 1 costs nearly as much as at 80: the time goes into
+    many small operations).
     """
-    steps = frames.shape[0]
-    sums = np.zeros((len(ROLLOUT_FEEDS), horizon))
-    starts = 0
-    step = model_step(model)
-    state = model.init_state(1)
-    state_prediction = None
-    for k in range(steps):
-        if k >= 1 and k % every == 0 and k + horizon <= steps:
-            starts += 1
-            for mode, feed in enumerate(ROLLOUT_FEEDS):
-                sums[mode, 0] += float(((state_prediction[0] - frames[k]) ** 2).sum())
-                ahead = rollout(step, state_prediction, state, [actions[k + h][None] for h in range(horizon - 1)], feed)
-                for h, p in enumerate(ahead, start=1):
-                    sums[mode, h] += float(((p[0] - frames[k + h]) ** 2).sum())
-        state_prediction, state, _ = model.step(frames[k][None], actions[k][None], state)
-    return sums[0], sums[1], starts
+    starts = rollout_starts(frames.shape[0], horizon, every)
+    _, at_starts = _through(model, frames[None], actions[None], starts)
+    sums = _rollout_sums(model, frames[None], actions[None], starts, at_starts, horizon)
+    return sums[0], sums[1], len(starts)
 
 
 @torch.no_grad()
 def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[int], horizon: int,
                    every: int) -> dict:
     """Every metric of one model over `episode_ids`; open-loop rollouts up to `horizon` (0: none, and
-    `model` needs only `forward`)."""
+    `model` needs only `forward`). Episodes of one length run in one batch, their rollouts too."""
     everything, junction, changed = FrameErrors(), FrameErrors(), FrameErrors()
     per_variant: dict[str, FrameErrors] = {}
     rms = []
-    roll_soft, roll_binary, roll_starts = np.zeros(horizon), np.zeros(horizon), 0
+    roll, roll_starts = np.zeros((len(ROLLOUT_FEEDS), horizon)), 0
     pixels = int(np.prod(dataset.data[keys.IMAGE].shape[1:]))
     t0 = time.perf_counter()
-    for e in episode_ids:
-        ep = dataset.episode(int(e))
-        frames = frames_to_tensor(ep[keys.IMAGE][None])  # (1, T, 1, H, W)
-        actions = torch.from_numpy(np.ascontiguousarray(ep[keys.ACTION], dtype=np.float32))  # (T, A)
-        predictions = model(frames, actions[None]).predictions  # (1, T, 1, H, W)
-        truth = frames[0, 1:, 0].numpy()  # (T-1, H, W) scored frames
-        soft = predictions[0, 1:, 0].numpy()
-        episode = FrameErrors()
-        episode.add(soft, truth)
-        everything.add(soft, truth)
-        per_variant.setdefault(dataset.episode_variants[int(e)], FrameErrors()).add(soft, truth)
-        at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0 if keys.LABEL_JUNCTION in ep else np.zeros(len(truth), bool)
-        junction.add(soft, truth, at_junction)
-        moved = (ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]).any(axis=(1, 2))
-        changed.add(soft, truth, moved)
-        # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
-        rms.append((np.sqrt(episode.soft_sq) / len(truth), np.sqrt(episode.binary_sq) / len(truth)))
-        if horizon > 0:  # horizon 0: next-frame scores only (the rollouts step the model at batch 1)
-            s, b, n = rollout_errors(model, frames[0], actions, horizon, every)
-            roll_soft += s
-            roll_binary += b
-            roll_starts += n
+    episodes = {int(e): dataset.episode(int(e)) for e in episode_ids}
+    by_length: dict[int, list[int]] = {}
+    for e, ep in episodes.items():
+        by_length.setdefault(len(ep[keys.IMAGE]), []).append(e)
+    for length, ids in by_length.items():
+        frames = frames_to_tensor(np.stack([episodes[e][keys.IMAGE] for e in ids]))  # (B, T, 1, H, W)
+        actions = torch.from_numpy(np.stack([np.asarray(episodes[e][keys.ACTION], dtype=np.float32) for e in ids]))
+        starts = rollout_starts(length, horizon, every) if horizon > 0 else []
+        if horizon > 0:  # horizon 0: next-frame scores only (`model` needs only `forward`)
+            predictions, at_starts = _through(model, frames, actions, starts)
+            roll += _rollout_sums(model, frames, actions, starts, at_starts, horizon)
+            roll_starts += len(starts) * len(ids)
+        else:
+            predictions = model(frames, actions).predictions
+        for row, e in enumerate(ids):
+            ep = episodes[e]
+            truth = frames[row, 1:, 0].numpy()  # (T-1, H, W) scored frames
+            soft = predictions[row, 1:, 0].numpy()
+            episode = FrameErrors()
+            episode.add(soft, truth)
+            everything.add(soft, truth)
+            per_variant.setdefault(dataset.episode_variants[e], FrameErrors()).add(soft, truth)
+            at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0 if keys.LABEL_JUNCTION in ep else np.zeros(len(truth), bool)
+            junction.add(soft, truth, at_junction)
+            moved = (ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]).any(axis=(1, 2))
+            changed.add(soft, truth, moved)
+            # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
+            rms.append((np.sqrt(episode.soft_sq) / len(truth), np.sqrt(episode.binary_sq) / len(truth)))
+    roll_soft, roll_binary = roll
     activity = None
     if has_layers(model):
         # Over every held-out episode (grouped by length), the whole episode from the zero state.
