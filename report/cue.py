@@ -179,13 +179,17 @@ def measure(model, twins, shares: bool = True) -> dict:
     retention, each layer's share of the gain (layered MT-AFA-PredNets only) and its time constants."""
     from dataclasses import asdict
 
-    from report.memory import layer_shares, memory_gains, summarize
+    from report.memory import gains_and_shares, memory_gains, summarize
 
-    summaries = summarize(memory_gains(model, twins), twins.events)
-    out = {"delays": [asdict(s) for s in summaries], "retention": retention(summaries)}
     layered = hasattr(model, "config") and getattr(model.config, "num_layers", 0) > 1 and hasattr(model, "taus")
     if shares and layered:
-        out["layer_shares"] = {str(d): v for d, v in layer_shares(model, twins).items()}
+        gains, layer_shares = gains_and_shares(model, twins)
+    else:
+        gains, layer_shares = memory_gains(model, twins), None
+    summaries = summarize(gains, twins.events)
+    out = {"delays": [asdict(s) for s in summaries], "retention": retention(summaries)}
+    if layer_shares is not None:
+        out["layer_shares"] = {str(d): v for d, v in layer_shares.items()}
     if hasattr(model, "taus"):
         out["taus"] = [float(t) for t in model.taus]
     return out

@@ -16,6 +16,8 @@ from __future__ import annotations
 
 import json
 import math
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numpy as np
@@ -91,31 +93,55 @@ def train_cue(cfg: ReportConfig, data: dict[str, Path], runs: dict[str, Path]) -
 
 def measure_cue(cfg: ReportConfig, data: dict[str, Path], cue: dict[str, Path]) -> tuple[dict, bool]:
     """{run name: `report.cue.measure` entry + its step and history} on the held-out twins, cached in
-    DIR/cue.json by checkpoint step; and whether this call measured anything."""
+    DIR/cue.json by checkpoint step, `cfg.workers` networks side by side (spawned processes of one torch thread;
+    in this process for the quick budget's few drives); and whether this call measured anything."""
     path = Path(cfg.out) / CUE_RESULTS
     test = open_dataset(data["test"])
     cache = json.loads(path.read_text()) if path.exists() else {}
     if cache.get("fingerprint") != test.fingerprint():
         cache = {"fingerprint": test.fingerprint(), "runs": {}}
-    twins = None
-    did = False
-    for name, run_dir in cue.items():
-        ckpt = load_checkpoint(run_dir / "checkpoint.pt")
-        if cache["runs"].get(name, {}).get("step") == ckpt["step"]:
-            continue
-        twins = twins if twins is not None else twin_episodes(test)
-        model, _ = load_model(run_dir / "checkpoint.pt")
-        entry = measure(model, twins, shares="-short-" not in name)
-        entry["step"] = ckpt["step"]
-        entry["history"] = [{k: h.get(k) for k in ("step", "val_frame_mse", "cpu_seconds")} for h in ckpt["history"]]
+    todo = {name: run_dir for name, run_dir in cue.items()
+            if cache["runs"].get(name, {}).get("step") != load_checkpoint(run_dir / "checkpoint.pt")["step"]}
+
+    def store(name: str, entry: dict) -> None:
         cache["runs"][name] = entry
         path.write_text(json.dumps(cache, indent=1, default=float))
-        did = True
+
+    if cfg.workers == 1 or len(todo) <= 1 or cfg.budget.cue_test_episodes <= 2:
+        for name, run_dir in todo.items():
+            store(name, _measure_run(data["test"], run_dir, "-short-" not in name))
+    else:
+        with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_measure_run, data["test"], run_dir, "-short-" not in name): name
+                       for name, run_dir in todo.items()}
+            for future in as_completed(futures):
+                store(futures[future], future.result())
+    did = bool(todo)
     recording = Path(cfg.out) / CUE_RECORDING
     shown = _find("slow").name(cfg.seeds[0])
     if (did or not recording.exists()) and shown in cue:
         record_twin_pair(recording, cue[shown] / "checkpoint.pt", test)
     return cache, did
+
+
+_TWINS: dict[str, object] = {}
+"""A measuring process's held-out twins, by store path: read once per process."""
+
+
+def _measure_run(test_path: Path, run_dir: Path, shares: bool) -> dict:
+    """One network's entry of DIR/cue.json (a spawned worker's whole job)."""
+    import torch
+
+    torch.set_num_threads(1)
+    key = str(test_path)
+    if key not in _TWINS:
+        _TWINS[key] = twin_episodes(open_dataset(test_path))
+    ckpt = load_checkpoint(run_dir / "checkpoint.pt")
+    model, _ = load_model(run_dir / "checkpoint.pt")
+    entry = measure(model, _TWINS[key], shares=shares)
+    entry["step"] = ckpt["step"]
+    entry["history"] = [{k: h.get(k) for k in ("step", "val_frame_mse", "cpu_seconds")} for h in ckpt["history"]]
+    return entry
 
 
 def record_twin_pair(path: Path, checkpoint: Path, test) -> Path:

@@ -106,10 +106,10 @@ def event_gains(own: np.ndarray, twin: np.ndarray, twins: TwinEpisodes) -> np.nd
 
 
 def twin_predictions(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.ndarray, np.ndarray]:
-    """`predictions` over the drives and over their twins, (E, T, H, W) each: in one batch, since a step at
-    batch 2E costs little more than at E."""
+    """`predictions` over the drives and over their twins, (E, T, H, W) each: all 2E rows in one batch, since a
+    step costs far less per row at 2E rows than at a few (the time goes into many small operations)."""
     both = predictions(model, np.concatenate([twins.frames, twins.twin_frames]),
-                       np.concatenate([twins.actions, twins.actions]), batch=32)
+                       np.concatenate([twins.actions, twins.actions]), batch=2 * len(twins.frames))
     e = len(twins.frames)
     return both[:e], both[e:]
 
@@ -211,75 +211,87 @@ def _swap_layer(state, twin_state, layer: int | None):
 
 
 @torch.no_grad()
-def _states_at(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, wanted: dict[int, list[int]]):
-    """{(row, step): state S(step)} for each step in wanted[row]: S(step) has seen frames < step and predicts
-    frame `step`. One pass over all rows, in chunks between the wanted steps (consecutive chunks share a frame)."""
-    steps = sorted({s for row_steps in wanted.values() for s in row_steps})
-    out, state, at = {}, None, 0
-    for step in steps:
+def _run_through(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, wanted: dict[int, list[int]]):
+    """Every row's predictions over the whole sequence from the zero state, (B, T, H, W) float32, and
+    {(row, step): state S(step)} for each step in wanted[row]: S(step) has seen frames < step and predicts frame
+    `step`. One pass, in chunks between the wanted steps (consecutive chunks share a frame, predicted once)."""
+    last = frames.shape[1] - 1
+    steps = sorted({s for row_steps in wanted.values() for s in row_steps if 0 < s <= last})
+    chunks, out, state, at = [], {}, None, 0
+    for step in (*steps, last):
         if step > at:
-            state = model(frames[:, at:step + 1], actions[:, at:step + 1], state).state
-            at = step
+            result = model(frames[:, at:step + 1], actions[:, at:step + 1], state)
+            chunk = result.predictions[:, :, 0]
+            chunks.append(chunk if state is None else chunk[:, 1:])
+            state, at = result.state, step
         for row, row_steps in wanted.items():
-            if step in row_steps:
+            if step in row_steps and (row, step) not in out:
                 out[(row, step)] = _select(state, torch.tensor([row]))
-    return out
+    return torch.cat(chunks, 1).numpy(), out
 
 
 @torch.no_grad()
-def layer_shares(model: torch.nn.Module, twins: TwinEpisodes) -> dict[int, list[float]]:
-    """Per delay, each layer's share of what the twin's state at mid-gap costs: sum over events of
-    (err with layer l's state swapped for the twin's - err own) / sum of (err with the whole state swapped -
-    err own), the drive going on with its own frames from mid-gap (halfway between the cue's onset and the
-    probe's) to the probe's onset; errors on the probe's pixels against the drive's frame. Events whose cue
-    was never seen are skipped. Needs a model whose state has layers (MT-AFA-PredNet's `PredNetState`)."""
+def gains_and_shares(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.ndarray, dict[int, list[float]]]:
+    """`memory_gains` and `layer_shares` from one pass over the drives and their twins (the pass that predicts
+    every frame also keeps the states at mid-gap)."""
     model.eval()
     layers = model.config.num_layers
     events = [e for e in twins.events if 0 <= e.cue_onset < e.onset - 1]
-    if not events:
-        return {}
     frames, twin_frames = _frames(twins.frames), _frames(twins.twin_frames)
     actions = torch.from_numpy(np.ascontiguousarray(twins.actions, dtype=np.float32))
     mids = [(e.cue_onset + e.onset) // 2 for e in events]
     wanted: dict[int, list[int]] = {}
     for event, mid in zip(events, mids):
         wanted.setdefault(event.episode, []).append(mid)
-    # The drives' and the twins' states in one pass (rows E.. are the twins).
+    # The drives' and the twins' predictions and states in one pass (rows E.. are the twins).
     e = len(twins.frames)
-    states = _states_at(model, torch.cat([frames, twin_frames]), torch.cat([actions, actions]),
-                        {**wanted, **{row + e: steps for row, steps in wanted.items()}})
-    own_states = {(row, step): states[(row, step)] for row, steps in wanted.items() for step in steps}
-    twin_states = {(row, step): states[(row + e, step)] for row, steps in wanted.items() for step in steps}
-    # Continue every event from its mid-gap with the drive's own frames, events of one length in one batch.
+    both, states = _run_through(model, torch.cat([frames, twin_frames]), torch.cat([actions, actions]),
+                                {**wanted, **{row + e: steps for row, steps in wanted.items()}})
+    gains = event_gains(both[:e], both[e:], twins)
+    if not events:
+        return gains, {}
+    # Continue every event from its mid-gap with the drive's own frames: the events of one delay and all 2 + L
+    # states (own, the twin's, layer l's swapped) in one batch, each row read at its own probe onset.
     numerators: dict[int, np.ndarray] = {}
     denominators: dict[int, float] = {}
-    by_length: dict[int, list[int]] = {}
-    for i, (event, mid) in enumerate(zip(events, mids)):
-        by_length.setdefault(event.onset - mid, []).append(i)
-    for length, members in by_length.items():
+    by_delay: dict[int, list[int]] = {}
+    for i, event in enumerate(events):
+        by_delay.setdefault(event.delay_steps, []).append(i)
+    last = frames.shape[1] - 1
+    for delay, members in by_delay.items():
         rows = [events[i].episode for i in members]
         starts = [mids[i] for i in members]
-        source = torch.stack([frames[r, s:s + length + 1] for r, s in zip(rows, starts)])  # (n, length + 1, ...)
-        moves = torch.stack([actions[r, s:s + length + 1] for r, s in zip(rows, starts)])
-        own = _concat([own_states[(r, s)] for r, s in zip(rows, starts)])
-        twin = _concat([twin_states[(r, s)] for r, s in zip(rows, starts)])
+        lengths = torch.tensor([events[i].onset - mids[i] for i in members])
+        span = int(lengths.max())
+        # frames past a row's onset only feed predictions after it (never read); past the end, the last frame
+        index = torch.stack([torch.arange(s, s + span + 1).clamp_max(last) for s in starts])  # (n, span + 1)
+        row_index = torch.tensor(rows)[:, None]
+        source, moves = frames[row_index, index], actions[row_index, index]  # (n, span + 1, ...)
+        own = _concat([states[(r, s)] for r, s in zip(rows, starts)])
+        twin = _concat([states[(r + e, s)] for r, s in zip(rows, starts)])
+        variants = [own, _swap_layer(own, twin, None)] + [_swap_layer(own, twin, l) for l in range(layers)]
+        n, v = len(members), len(variants)
+        predicted = model(source.repeat(v, 1, 1, 1, 1), moves.repeat(v, 1, 1), _concat(variants)).predictions[:, :, 0]
+        at_onset = predicted[torch.arange(n * v), lengths.repeat(v)].reshape(v, n, *predicted.shape[2:])
+        truth = frames[torch.tensor(rows), torch.tensor([events[i].onset for i in members]), 0]  # (n, H, W)
         pixels = torch.from_numpy(np.stack([_probe_pixels(twins, events[i]) for i in members]))  # (n, H, W)
-        truth = source[:, -1, 0]
+        errors = (((at_onset - truth) ** 2 * pixels).sum((2, 3)) / pixels.sum((1, 2)).clamp_min(1)).numpy()  # (v, n)
+        whole = errors[1] - errors[0]
+        per_layer = (errors[2:] - errors[0]).T  # (n, L)
+        numerators[delay] = per_layer.sum(0)
+        denominators[delay] = float(whole.sum())
+    shares = {d: (numerators[d] / denominators[d]).tolist() if denominators[d] > 0 else [math.nan] * layers
+              for d in sorted(numerators)}
+    return gains, shares
 
-        def errors(state) -> np.ndarray:
-            last = model(source, moves, state).predictions[:, -1, 0]  # (n, H, W) the prediction of the onset
-            squared = (last - truth) ** 2 * pixels
-            return (squared.sum((1, 2)) / pixels.sum((1, 2)).clamp_min(1)).numpy()
 
-        base = errors(own)
-        whole = errors(_swap_layer(own, twin, None)) - base
-        per_layer = np.stack([errors(_swap_layer(own, twin, l)) - base for l in range(layers)], 1)  # (n, L)
-        for j, i in enumerate(members):
-            delay = events[i].delay_steps
-            numerators[delay] = numerators.get(delay, np.zeros(layers)) + per_layer[j]
-            denominators[delay] = denominators.get(delay, 0.0) + float(whole[j])
-    return {d: (numerators[d] / denominators[d]).tolist() if denominators[d] > 0 else [math.nan] * layers
-            for d in sorted(numerators)}
+def layer_shares(model: torch.nn.Module, twins: TwinEpisodes) -> dict[int, list[float]]:
+    """Per delay, each layer's share of what the twin's state at mid-gap costs: sum over events of
+    (err with layer l's state swapped for the twin's - err own) / sum of (err with the whole state swapped -
+    err own), the drive going on with its own frames from mid-gap (halfway between the cue's onset and the
+    probe's) to the probe's onset; errors on the probe's pixels against the drive's frame. Events whose cue
+    was never seen are skipped. Needs a model whose state has layers (MT-AFA-PredNet's `PredNetState`)."""
+    return gains_and_shares(model, twins)[1]
 
 
 def twin_episodes(ds, episode_ids=None, length: int | None = None) -> TwinEpisodes:
