@@ -261,8 +261,10 @@ class _Forward:
             self.pixel_logits, self.next_predictions = [None] * steps, [None] * steps
             # S_t's units, cells and mixed for t = 0..T-1.
             self.units, self.cells, self.mixed = [[u] for u in units], [[c] for c in cells], [[m] for m in mixed]
-        # With `record`, every step's R_l(t + 1) and X_l(t), as `step` returns them (the last step updated too).
+        # With `record`, every step's R^d_l(t + 1), R_l(t + 1), X_l(t) and prediction of frame t + 1, as `step`
+        # returns them (the last step updated too).
         self.recorded_mixed, self.recorded_targets = [[] for _ in range(L)], [[] for _ in range(L)]
+        self.recorded_units, self.recorded_predictions = [[] for _ in range(L)], []
         predictions = frames.new_empty(batch, steps, *frames.shape[2:])  # (B, T, C, H, W)
         for t in range(steps):
             frame = frames[:, t]  # (B, C, H, W)
@@ -283,10 +285,13 @@ class _Forward:
             if record:
                 for l in range(L):
                     self.recorded_mixed[l].append(mixed[l])
-                if t + 1 == steps:
-                    break
+                    self.recorded_units[l].append(units[l])
             logits = convs.prediction[0](mixed[0])
             prediction = _pixel_head(g.head, logits, frame)  # Eq 7
+            if record:
+                self.recorded_predictions.append(prediction)
+                if t + 1 == steps:
+                    break
             if keep:
                 for name in ("sigmoids", "candidates", "cell_tanh", "outputs"):
                     for l, value in enumerate(getattr(update, name)):
@@ -323,6 +328,18 @@ def trace_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, i
         run = _Forward(g, frames, attention, [float(v) for v in inv_tau.tolist()], params, state, keep=False,
                        record=True)
     return ([torch.stack(m, 1) for m in run.recorded_mixed], [torch.stack(x, 1) for x in run.recorded_targets])
+
+
+def trace_internals_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,
+                             params: Parameters, state: State) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
+    """Every step's R^d_l(t + 1) (B, T, N C_l, h, w) and R_l(t + 1) (B, T, C_l, h, w) per layer, and the
+    prediction of frame t + 1 (B, T, C, H, W): what `step(..., return_internals=True)` returns step after step
+    (its unit outputs, mixed and prediction), without a graph."""
+    with torch.no_grad():
+        run = _Forward(g, frames, attention, [float(v) for v in inv_tau.tolist()], params, state, keep=False,
+                       record=True)
+    return ([torch.stack(u, 1) for u in run.recorded_units], [torch.stack(m, 1) for m in run.recorded_mixed],
+            torch.stack(run.recorded_predictions, 1))
 
 
 def run_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,

@@ -48,7 +48,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.config import ModelConfig
-from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
+from model.fused import (Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once,
+                         trace_internals_sequence, trace_sequence)
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
                              sequence_loss, squared_pixel_error)
 
@@ -208,6 +209,35 @@ class MTAFAPredNet(nn.Module):
         return trace_sequence(self._geometry, frames, self._attention(actions), self.inverse_taus(),
             self._fused_parameters(),
             State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+
+    @torch.no_grad()
+    def trace_internals(self, frames: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, StepInternals]:
+        """(predictions, internals): every step's prediction and internals from the zero state, as
+        `step(..., return_internals=True)` returns them step after step, each with a time axis after the batch:
+        the predictions (B, T, C, H, W) of frame t + 1, and per layer `unit_outputs` (B, T, N, C_l, h, w), `mixed` (B, T, C_l, h, w), `attention`
+        (B, T, N) and `unit_images` (B, T, N, C_target_l, h, w); `errors` and `targets` are left empty. At the
+        cost of a forward and one batched convolution per layer for the unit images."""
+        cfg = self.config
+        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
+        state = self.init_state(frames.shape[0], frames.device, frames.dtype)
+        attention = self._attention(actions)  # (B, T, L, N)
+        units, mixed, predictions = trace_internals_sequence(
+            self._geometry, frames, attention, self.inverse_taus(), self._fused_parameters(),
+            State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+        n = cfg.num_units
+        unit_outputs, unit_images = [], []
+        for l, flat in enumerate(units):
+            per_unit = flat.unflatten(2, (n, -1))  # (B, T, N, C_l, h, w)
+            alone = per_unit.flatten(0, 2)  # (B T N, C_l, h, w): each unit as if it were the whole mixture
+            if l == 0:
+                image = self._pixel_prediction(alone, frames.flatten(0, 1).repeat_interleave(n, 0))
+            else:
+                image = F.relu(self.prediction_convs[l](alone))  # Eq 7
+            unit_outputs.append(per_unit)
+            unit_images.append(image.unflatten(0, per_unit.shape[:3]))
+        return predictions, StepInternals(unit_outputs=unit_outputs, mixed=mixed,
+                                          attention=list(attention.unbind(2)), errors=[], targets=[],
+                                          unit_images=unit_images)
 
     def inverse_taus(self) -> torch.Tensor:
         """(L,) 1 / tau_l, the share of the new ConvLSTM output Eq 9 takes each step (trained with learn_taus)."""

@@ -48,19 +48,22 @@ def batch_inputs(episodes: list[dict[str, np.ndarray]], length: int) -> tuple[to
 @torch.no_grad()
 def states_at(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], wanted: list[list[int]],
               read: Callable[[Any, int], Any]) -> list[list[Any]]:
-    """Step `model` over the episodes as one batch, each from the zero state; for episode b, `read(state, b)`
-    of the state after frame k, for every k in wanted[b] (in that order)."""
+    """Run `model` over the episodes as one batch, each from the zero state; for episode b, `read(state, b)`
+    of the state after frame k (the one `model.step` on frame k returns), for every k in wanted[b] (in that
+    order). One forward pass in chunks ending one frame after each wanted k: a chunk's state has seen every
+    frame but its last, so the frame after the longest k is padding that only a discarded score reads."""
     length = max(max(ks) for ks in wanted) + 1
-    frames, actions = batch_inputs(episodes, length)
+    frames, actions = batch_inputs(episodes, length + 1)
     at_step: dict[int, list[int]] = {}
     for b, ks in enumerate(wanted):
         for k in ks:
             at_step.setdefault(k, []).append(b)
     read_at: list[dict[int, Any]] = [{} for _ in episodes]
-    state = model.init_state(len(episodes))
-    for k in range(length):
-        _, state, _ = model.step(frames[:, k], actions[:, k], state)
-        for b in at_step.get(k, ()):
+    state, at = None, 0
+    for k in sorted(at_step):
+        state = model(frames[:, at:k + 2], actions[:, at:k + 2], state).state
+        at = k + 1
+        for b in at_step[k]:
             read_at[b][k] = read(state, b)
     return [[read_at[b][k] for k in ks] for b, ks in enumerate(wanted)]
 

@@ -78,6 +78,22 @@ def step_internals_batch(model: torch.nn.Module, frames: torch.Tensor, actions: 
     `SequenceInternals` per row (the rows never mix, so each equals its own run at batch 1)."""
     steps = frames.shape[1] if steps is None else min(steps, frames.shape[1])
     batch = frames.shape[0]
+    if isinstance(model, MTAFAPredNet):  # the same rows from one fused pass (model/fused.py)
+        predicted, internals = model.trace_internals(frames[:, :steps], actions[:, :steps])
+        pred = predicted.cpu().numpy()
+        stacked = {key: [v.cpu().numpy() for v in getattr(internals, key)] for key in LAYER_KEYS}
+        return [SequenceInternals(pred[b], **{key: [v[b] for v in per_layer] for key, per_layer in stacked.items()})
+                for b in range(batch)]
+    return stepped_internals_batch(model, frames, actions, steps)
+
+
+@torch.no_grad()
+def stepped_internals_batch(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor,
+                            steps: int | None = None) -> list[SequenceInternals]:
+    """`step_internals_batch` by `model.step` after `model.step` (any model; the definition the fused pass of
+    MT-AFA-PredNet is tested against)."""
+    steps = frames.shape[1] if steps is None else min(steps, frames.shape[1])
+    batch = frames.shape[0]
     state = model.init_state(batch)
     predictions: list[np.ndarray] = []
     layers: dict[str, list[list[np.ndarray]]] = {key: [] for key in LAYER_KEYS}

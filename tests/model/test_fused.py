@@ -178,3 +178,24 @@ def test_unrolled_deconvolution_is_the_transposed_convolution():
     with torch.no_grad():
         for got, expected in ((conv(x), y), (conv.input_grad(gy), gx), *zip(conv.weight_grad(x, gy), (gw, gb))):
             torch.testing.assert_close(got, expected, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_trace_internals_equals_steps(case):
+    """The fused pass behind the report's traces (`trace_internals`) against `step(..., return_internals=True)`
+    step after step: predictions, unit outputs, mixed, attention and unit images, on every preset and head."""
+    from train.internals import LAYER_KEYS, step_internals_batch, stepped_internals_batch
+
+    name, config = CASES[case]
+    model = randomised(build_model(name, config))
+    frames, actions = random_sequences(3, 7, model.config, seed=5)
+    fused = step_internals_batch(model, frames, actions, steps=6)
+    stepped = stepped_internals_batch(model, frames, actions, steps=6)
+    for a, b in zip(fused, stepped):
+        assert a.predictions.shape == b.predictions.shape == (6, *frames.shape[2:])
+        torch.testing.assert_close(torch.from_numpy(a.predictions), torch.from_numpy(b.predictions), rtol=0, atol=1e-5)
+        for key in LAYER_KEYS:
+            assert len(getattr(a, key)) == len(getattr(b, key)) == model.config.num_layers
+            for x, y in zip(getattr(a, key), getattr(b, key)):
+                assert x.shape == y.shape, key
+                torch.testing.assert_close(torch.from_numpy(x), torch.from_numpy(y), rtol=0, atol=1e-5, msg=key)
