@@ -25,7 +25,7 @@ from report import claims as claims_module
 from report import cue_stage
 from report import delay as delay_module
 from report.context import Context
-from report.history import changed_verdicts
+from report.history import RULE_CHANGES, changed_verdicts
 from report.config import ReportConfig
 from report.pipeline import collect_data, evaluate_runs, run_specs, train_models
 from train.checkpoint import package_versions
@@ -75,7 +75,9 @@ def run(cfg: ReportConfig) -> dict:
     summary = {"report": str(out / REPORT_NAME), "timings_s": {k: round(v, 1) for k, v in timings.items()},
                "claims": [{"number": c.number, "title": c.title, "numbers": c.numbers,
                            "verdicts": [{"statement": s, "verdict": v, "evidence": e} for s, v, e in c.verdicts]}
-                          for c in results]}
+                          for c in results],
+               # the statements whose rule changed since the previous committed report (report/history.py)
+               "rule_changes": sorted(RULE_CHANGES)}
     (out / "report.json").write_text(json.dumps(summary, indent=1, default=float))
     return summary
 

@@ -112,7 +112,7 @@ class ReportConfig:
     out: Path = Path("runs/report")
     """Everything lands here: data.zarr, runs/, figures/*.png and report.md."""
     mode: str = "full"
-    """full: the committed report (171 min on 2 cores with claim 7's cue-delay experiment, which takes 95 of them:
+    """full: the committed report (137 min on 2 cores with claim 7's cue-delay experiment, 112 of them training:
     docs/measurements.md); quick: the same pipeline on a tiny budget (about two minutes)."""
     seeds: tuple[int, ...] = (0, 1, 2)
     """Training seeds of every trained model (the spread of claim 1 and 6)."""

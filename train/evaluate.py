@@ -71,6 +71,10 @@ class EvalConfig:
             raise ValueError(f"--threads must be >= 0 (0: automatic), got {self.threads}")
 
 
+EVAL_BATCH = 16
+"""Episodes (of one length) evaluated as one batch; their rollouts run as one batch of EVAL_BATCH x starts rows."""
+
+
 def rollout_starts(steps: int, horizon: int, every: int) -> list[int]:
     """The frames k where a rollout starts: every `every` steps from `every`, while k + horizon <= steps."""
     return list(range(every, steps - horizon + 1, every))
@@ -147,11 +151,13 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
     roll, roll_starts = np.zeros((len(ROLLOUT_FEEDS), horizon)), 0
     pixels = int(np.prod(dataset.data[keys.IMAGE].shape[1:]))
     t0 = time.perf_counter()
-    episodes = {int(e): dataset.episode(int(e)) for e in episode_ids}
+    lengths = dataset.episode_lengths
     by_length: dict[int, list[int]] = {}
-    for e, ep in episodes.items():
-        by_length.setdefault(len(ep[keys.IMAGE]), []).append(e)
-    for length, ids in by_length.items():
+    for e in episode_ids:
+        by_length.setdefault(int(lengths[int(e)]), []).append(int(e))
+    batches = [(length, ids[i:i + EVAL_BATCH]) for length, ids in by_length.items() for i in range(0, len(ids), EVAL_BATCH)]
+    for length, ids in batches:
+        episodes = {e: dataset.episode(e) for e in ids}
         frames = frames_to_tensor(np.stack([episodes[e][keys.IMAGE] for e in ids]))  # (B, T, 1, H, W)
         actions = torch.from_numpy(np.stack([np.asarray(episodes[e][keys.ACTION], dtype=np.float32) for e in ids]))
         starts = rollout_starts(length, horizon, every) if horizon > 0 else []

@@ -229,20 +229,34 @@ def test_batched_internals_and_state_features_equal_batch_one():
     assert [len(t.predictions) for t in traces] == [9, 9, 6]
 
 
-def test_changed_verdicts_name_the_rule_change_and_the_new(tmp_path):
-    junction = "table1: the top layer keeps which branch was taken longer than layer 1 and than the frame (junction probe)"
+def test_changed_verdicts_name_the_rule_change_and_the_new(tmp_path, monkeypatch):
+    from report import history
+
+    junction = "table1: the top layer keeps which branch was taken (junction probe)"
+    monkeypatch.setattr(history, "RULE_CHANGES", {
+        "the top-layer state tells the track (per episode)": ("the top-layer state tells the track", "counted per episode"),
+        "the change falls": ("the change falls", "an absolute floor too")})
+    monkeypatch.setattr(history, "DROPPED", {junction: "8 merges per held-out set"})
     previous = tmp_path / "report.json"
-    previous.write_text(json.dumps({"claims": [{"verdicts": [
-        {"statement": "kept", "verdict": "holds"},
-        {"statement": "the top-layer state tells the track far above chance", "verdict": "holds"},
-        {"statement": "gone", "verdict": "inconclusive"}, {"statement": junction, "verdict": "inconclusive"}]}]}))
+    verdicts = [{"statement": "kept", "verdict": "holds"},
+                {"statement": "the top-layer state tells the track", "verdict": "holds"},
+                {"statement": "the change falls", "verdict": "holds"},
+                {"statement": "gone", "verdict": "inconclusive"}, {"statement": junction, "verdict": "inconclusive"}]
+    previous.write_text(json.dumps({"claims": [{"verdicts": verdicts}]}))
     claim = Claim(4, "t", "p")
-    claim.verdicts = [("kept", "does not hold", ""),
-                      ("the top-layer state tells the track far above chance (counted per held-out episode)", "holds",
-                       ""), ("brand new", "holds", "")]
+    claim.verdicts = [("kept", "does not hold", ""), ("the top-layer state tells the track (per episode)", "holds", ""),
+                      ("the change falls", "holds", ""), ("brand new", "holds", "")]
     lines = "\n".join(changed_verdicts(previous, [claim]))
     assert "kept: holds -> **does not hold** (same rule" in lines
-    assert "3,800 correlated steps" in lines  # unchanged verdict, changed rule: listed with why
+    assert "(per episode): holds -> **holds** (counted per episode)" in lines  # unchanged verdict, changed rule
+    assert "the change falls: holds -> **holds** (an absolute floor too)" in lines  # restated under the same words
     assert "brand new: **holds** (new)" in lines and "(dropped) gone: was inconclusive\n" in lines + "\n"
     assert f"(dropped) {junction}: was inconclusive (8 merges per held-out set" in lines
+    # A previous report that already judged by the new rules (its JSON lists them, or it has the new statement
+    # under a new wording) lists no rule change again, and drops nothing it has.
+    verdicts = [{"statement": "the top-layer state tells the track (per episode)", "verdict": "holds"},
+                {"statement": "the change falls", "verdict": "holds"}]
+    previous.write_text(json.dumps({"claims": [{"verdicts": verdicts}], "rule_changes": ["the change falls"]}))
+    claim.verdicts = claim.verdicts[1:3]
+    assert changed_verdicts(previous, [claim]) == ["No verdict changed."]
     assert "nothing to compare" in changed_verdicts(tmp_path / "missing.json", [claim])[0]
