@@ -107,12 +107,14 @@ def measure_cue(cfg: ReportConfig, data: dict[str, Path], cue: dict[str, Path]) 
         cache["runs"][name] = entry
         path.write_text(json.dumps(cache, indent=1, default=float))
 
+    key = (str(data["test"]), cache["fingerprint"])
     if cfg.workers == 1 or len(todo) <= 1 or cfg.budget.cue_test_episodes <= 2:
         for name, run_dir in todo.items():
-            store(name, _measure_run(data["test"], run_dir, "-short-" not in name))
+            store(name, _measure_run(key, run_dir, "-short-" not in name))
+        _TWINS.clear()  # this process goes on to the claims
     else:
         with ProcessPoolExecutor(min(cfg.workers, len(todo)), mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_measure_run, data["test"], run_dir, "-short-" not in name): name
+            futures = {pool.submit(_measure_run, key, run_dir, "-short-" not in name): name
                        for name, run_dir in todo.items()}
             for future in as_completed(futures):
                 store(futures[future], future.result())
@@ -124,18 +126,19 @@ def measure_cue(cfg: ReportConfig, data: dict[str, Path], cue: dict[str, Path]) 
     return cache, did
 
 
-_TWINS: dict[str, object] = {}
-"""A measuring process's held-out twins, by store path: read once per process."""
+_TWINS: dict[tuple[str, str], object] = {}
+"""A measuring process's held-out twins by (store path, fingerprint): read once per process and store."""
 
 
-def _measure_run(test_path: Path, run_dir: Path, shares: bool) -> dict:
-    """One network's entry of DIR/cue.json (a spawned worker's whole job)."""
+def _measure_run(key: tuple[str, str], run_dir: Path, shares: bool) -> dict:
+    """One network's entry of DIR/cue.json (a spawned worker's whole job); `key` the held-out store's (path,
+    fingerprint)."""
     import torch
 
     torch.set_num_threads(1)
-    key = str(test_path)
     if key not in _TWINS:
-        _TWINS[key] = twin_episodes(open_dataset(test_path))
+        _TWINS.clear()  # one store at a time
+        _TWINS[key] = twin_episodes(open_dataset(key[0]))
     ckpt = load_checkpoint(run_dir / "checkpoint.pt")
     model, _ = load_model(run_dir / "checkpoint.pt")
     entry = measure(model, _TWINS[key], shares=shares)
