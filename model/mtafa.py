@@ -214,9 +214,10 @@ class MTAFAPredNet(nn.Module):
     def trace_internals(self, frames: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, StepInternals]:
         """(predictions, internals): every step's prediction and internals from the zero state, as
         `step(..., return_internals=True)` returns them step after step, each with a time axis after the batch:
-        the predictions (B, T, C, H, W) of frame t + 1, and per layer `unit_outputs` (B, T, N, C_l, h, w), `mixed` (B, T, C_l, h, w), `attention`
-        (B, T, N) and `unit_images` (B, T, N, C_target_l, h, w); `errors` and `targets` are left empty. At the
-        cost of a forward and one batched convolution per layer for the unit images."""
+        the predictions (B, T, C, H, W) of frame t + 1, and per layer `unit_outputs` (B, T, N, C_l, h, w),
+        `mixed` (B, T, C_l, h, w), `attention` (B, T, N) and `unit_images` (B, T, N, C_target_l, h, w);
+        `errors` and `targets` are left empty. At the cost of a forward and one batched convolution per layer
+        for the unit images."""
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         state = self.init_state(frames.shape[0], frames.device, frames.dtype)
