@@ -12,7 +12,7 @@ from torch import nn
 
 from model.baselines import ConvLSTMPredictor, ConvLSTMState, CopyLast, CopyLastState, LSTMPredictor, LSTMState
 from model.config import HEADS, PRESETS, ModelConfig
-from model.interface import SequenceOutput, StepInternals, batch_dims, carry_state, concat_states
+from model.interface import SequenceOutput, StepInternals, batch_dims, carry_state, concat_states, states_along
 from model.mtafa import MTAFAPredNet, PredNetState
 
 # name -> (class, the config fields that define the variant, overriding the given config)
@@ -40,5 +40,5 @@ def build_model(name: str, config: ModelConfig) -> nn.Module:
 
 __all__ = [
     "HEADS", "MODEL_NAMES", "PRESETS", "ConvLSTMPredictor", "ConvLSTMState", "CopyLast", "CopyLastState", "LSTMPredictor", "LSTMState", "MTAFAPredNet",
-    "ModelConfig", "PredNetState", "SequenceOutput", "StepInternals", "batch_dims", "build_model", "carry_state", "concat_states",
+    "ModelConfig", "PredNetState", "SequenceOutput", "StepInternals", "batch_dims", "build_model", "carry_state", "concat_states", "states_along",
 ]

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 import torch
 import torch.nn.functional as F
@@ -109,6 +109,26 @@ def carry_state(state: Any, fresh: Any, restart: torch.Tensor) -> Any:
         return torch.where(keep, state.detach(), fresh.detach())
     carried = [carry_state(s, f, restart) for s, f in zip(state, fresh)]
     return type(state)(*carried) if hasattr(state, "_fields") else type(state)(carried)  # NamedTuple or tuple
+
+
+@torch.no_grad()
+def states_along(model: Any, frames: torch.Tensor, actions: torch.Tensor, steps: list[int],
+                 keep: Callable[[int, Any], Any] | None = None) -> tuple[torch.Tensor, list]:
+    """A sequence model's predictions over frames (B, T, C, H, W) and actions (B, T, A) from the zero state, and
+    per step k of `steps` (increasing, 0 < k < T) `keep(k, S(k))` (default: the state S(k) itself), where S(k)
+    has seen frames < k and predicts frame k. One pass of `model(frames, actions, state)` in chunks ending at the
+    steps (consecutive chunks share a frame, predicted once), so any model of `model/` serves; `keep` lets a
+    caller hold only the rows it needs."""
+    chunks, kept, state, at = [], [], None, 0
+    for k in steps:
+        out = model(frames[:, at:k + 1], actions[:, at:k + 1], state)
+        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
+        state, at = out.state, k
+        kept.append(state if keep is None else keep(k, state))
+    if state is None or at < frames.shape[1] - 1:
+        out = model(frames[:, at:], actions[:, at:], state)
+        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
+    return torch.cat(chunks, 1), kept
 
 
 def batch_dims(model: Any) -> Any:

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from collect import keys
+from model import states_along
 from train.internals import SequenceInternals, step_internals_batch
 from train.trainer import frames_to_tensor
 
@@ -50,22 +51,20 @@ def states_at(model: torch.nn.Module, episodes: list[dict[str, np.ndarray]], wan
               read: Callable[[Any, int], Any]) -> list[list[Any]]:
     """Run `model` over the episodes as one batch, each from the zero state; for episode b, `read(state, b)`
     of the state after frame k (the one `model.step` on frame k returns), for every k in wanted[b] (in that
-    order). One forward pass in chunks ending one frame after each wanted k: a chunk's state has seen every
-    frame but its last, so the frame after the longest k is padding that only a discarded score reads."""
+    order): S(k + 1) of `model.states_along`, whose one pass needs frame k + 1 in the batch; after the longest k
+    it is padding that only a discarded prediction reads."""
     length = max(max(ks) for ks in wanted) + 1
     frames, actions = batch_inputs(episodes, length + 1)
     at_step: dict[int, list[int]] = {}
     for b, ks in enumerate(wanted):
         for k in ks:
             at_step.setdefault(k, []).append(b)
-    read_at: list[dict[int, Any]] = [{} for _ in episodes]
-    state, at = None, 0
-    for k in sorted(at_step):
-        state = model(frames[:, at:k + 2], actions[:, at:k + 2], state).state
-        at = k + 1
-        for b in at_step[k]:
-            read_at[b][k] = read(state, b)
-    return [[read_at[b][k] for k in ks] for b, ks in enumerate(wanted)]
+    after = sorted(at_step)
+    # the state after frame k is S(k + 1)
+    _, read_at = states_along(model, frames, actions, [k + 1 for k in after],
+                              lambda step, state: {b: read(state, b) for b in at_step[step - 1]})
+    by_k = dict(zip(after, read_at))
+    return [[by_k[k][b] for k in ks] for b, ks in enumerate(wanted)]
 
 
 def pad_rows(array: np.ndarray, length: int) -> np.ndarray:

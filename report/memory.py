@@ -25,6 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from model import batch_dims, concat_states, states_along
+
 
 @dataclass(frozen=True)
 class Event:
@@ -185,15 +187,6 @@ def _select(state, rows: torch.Tensor):
     return type(state)(*values) if hasattr(state, "_fields") else type(state)(values)
 
 
-def _concat(states: list):
-    """States of several batches as one batch."""
-    first = states[0]
-    if isinstance(first, torch.Tensor):
-        return torch.cat(states)
-    values = [_concat([s[i] for s in states]) for i in range(len(first))]
-    return type(first)(*values) if hasattr(first, "_fields") else type(first)(values)
-
-
 def _swap_layer(state, twin_state, layer: int | None):
     """`state` with layer `layer`'s units, cells and mixed representation from `twin_state` (PredNetState);
     layer None: the whole state the twin's."""
@@ -211,26 +204,6 @@ def _swap_layer(state, twin_state, layer: int | None):
 
 
 @torch.no_grad()
-def _run_through(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, wanted: dict[int, list[int]]):
-    """Every row's predictions over the whole sequence from the zero state, (B, T, H, W) float32, and
-    {(row, step): state S(step)} for each step in wanted[row]: S(step) has seen frames < step and predicts frame
-    `step`. One pass, in chunks between the wanted steps (consecutive chunks share a frame, predicted once)."""
-    last = frames.shape[1] - 1
-    steps = sorted({s for row_steps in wanted.values() for s in row_steps if 0 < s <= last})
-    chunks, out, state, at = [], {}, None, 0
-    for step in (*steps, last):
-        if step > at:
-            result = model(frames[:, at:step + 1], actions[:, at:step + 1], state)
-            chunk = result.predictions[:, :, 0]
-            chunks.append(chunk if state is None else chunk[:, 1:])
-            state, at = result.state, step
-        for row, row_steps in wanted.items():
-            if step in row_steps and (row, step) not in out:
-                out[(row, step)] = _select(state, torch.tensor([row]))
-    return torch.cat(chunks, 1).numpy(), out
-
-
-@torch.no_grad()
 def gains_and_shares(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.ndarray, dict[int, list[float]]]:
     """`memory_gains` and `layer_shares` from one pass over the drives and their twins (the pass that predicts
     every frame also keeps the states at mid-gap)."""
@@ -239,15 +212,23 @@ def gains_and_shares(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.nd
     events = [e for e in twins.events if 0 <= e.cue_onset < e.onset - 1]
     frames, twin_frames = _frames(twins.frames), _frames(twins.twin_frames)
     actions = torch.from_numpy(np.ascontiguousarray(twins.actions, dtype=np.float32))
-    mids = [(e.cue_onset + e.onset) // 2 for e in events]
-    wanted: dict[int, list[int]] = {}
-    for event, mid in zip(events, mids):
-        wanted.setdefault(event.episode, []).append(mid)
-    # The drives' and the twins' predictions and states in one pass (rows E.. are the twins).
+    mids = [(e.cue_onset + e.onset) // 2 for e in events]  # >= 1: an event's probe comes 2 frames after its cue
+    # The drives' and the twins' predictions, and their states at every mid-gap, in one pass (rows E.. are the
+    # twins): S(mid) of a drive's event is row `episode`, of its twin row `episode + E`.
     e = len(twins.frames)
-    both, states = _run_through(model, torch.cat([frames, twin_frames]), torch.cat([actions, actions]),
-                                {**wanted, **{row + e: steps for row, steps in wanted.items()}})
+    rows_at: dict[int, list[int]] = {}
+    for event, mid in zip(events, mids):
+        rows_at.setdefault(mid, []).append(event.episode)
+    steps = sorted(rows_at)
+
+    def keep(step: int, state) -> dict:  # only the rows of the events halfway at `step`, own and twin
+        return {r: _select(state, torch.tensor([r])) for row in rows_at[step] for r in (row, row + e)}
+
+    passed, kept = states_along(model, torch.cat([frames, twin_frames]), torch.cat([actions, actions]), steps, keep)
+    states = {(r, step): state for step, rows in zip(steps, kept) for r, state in rows.items()}
+    both = passed[:, :, 0].numpy()
     gains = event_gains(both[:e], both[e:], twins)
+    dims = batch_dims(model)
     if not events:
         return gains, {}
     # Continue every event from its mid-gap with the drive's own frames: the events of one delay and all 2 + L
@@ -267,11 +248,11 @@ def gains_and_shares(model: torch.nn.Module, twins: TwinEpisodes) -> tuple[np.nd
         index = torch.stack([torch.arange(s, s + span + 1).clamp_max(last) for s in starts])  # (n, span + 1)
         row_index = torch.tensor(rows)[:, None]
         source, moves = frames[row_index, index], actions[row_index, index]  # (n, span + 1, ...)
-        own = _concat([states[(r, s)] for r, s in zip(rows, starts)])
-        twin = _concat([states[(r + e, s)] for r, s in zip(rows, starts)])
+        own = concat_states([states[(r, s)] for r, s in zip(rows, starts)], dims)
+        twin = concat_states([states[(r + e, s)] for r, s in zip(rows, starts)], dims)
         variants = [own, _swap_layer(own, twin, None)] + [_swap_layer(own, twin, l) for l in range(layers)]
         n, v = len(members), len(variants)
-        predicted = model(source.repeat(v, 1, 1, 1, 1), moves.repeat(v, 1, 1), _concat(variants)).predictions[:, :, 0]
+        predicted = model(source.repeat(v, 1, 1, 1, 1), moves.repeat(v, 1, 1), concat_states(variants, dims)).predictions[:, :, 0]
         at_onset = predicted[torch.arange(n * v), lengths.repeat(v)].reshape(v, n, *predicted.shape[2:])
         truth = frames[torch.tensor(rows), torch.tensor([events[i].onset for i in members]), 0]  # (n, H, W)
         pixels = torch.from_numpy(np.stack([_probe_pixels(twins, events[i]) for i in members]))  # (n, H, W)

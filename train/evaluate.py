@@ -20,7 +20,7 @@ import torch
 from collect import keys, open_dataset
 from collect.dataset import Dataset
 from commandline import run_command
-from model import ModelConfig, batch_dims, build_model, concat_states
+from model import ModelConfig, batch_dims, build_model, concat_states, states_along
 from train.activity import layer_activity
 from train.internals import has_layers
 from train.checkpoint import load_model
@@ -81,35 +81,19 @@ def rollout_starts(steps: int, horizon: int, every: int) -> list[int]:
 
 
 @torch.no_grad()
-def _through(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, starts: list[int]):
-    """frames (B, T, 1, H, W), actions (B, T, A) -> the predictions (B, T, 1, H, W) from the zero state, and
-    per start k the state S(k) (seen frames < k) with its prediction of frame k: one pass, in chunks ending at
-    the starts (consecutive chunks share a frame, predicted once)."""
-    chunks, at_starts, state, at = [], [], None, 0
-    for k in starts:
-        out = model(frames[:, at:k + 1], actions[:, at:k + 1], state)
-        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
-        state, at = out.state, k
-        at_starts.append((state, out.predictions[:, -1]))
-    if at < frames.shape[1] - 1 or state is None:
-        out = model(frames[:, at:], actions[:, at:], state)
-        chunks.append(out.predictions if state is None else out.predictions[:, 1:])
-    return torch.cat(chunks, 1), at_starts
-
-
-@torch.no_grad()
-def _rollout_sums(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, starts: list[int],
-                  at_starts: list, horizon: int) -> np.ndarray:
-    """(feeds, horizon) squared-error sums of the rollouts from `_through`'s states, all in one batch
+def _rollout_sums(model: torch.nn.Module, frames: torch.Tensor, actions: torch.Tensor, predictions: torch.Tensor,
+                  starts: list[int], states: list, horizon: int) -> np.ndarray:
+    """(feeds, horizon) squared-error sums of the rollouts from `states`, the states S(k) at the starts
+    (`model.states_along`, whose `predictions` hold each start's first prediction), all in one batch
     (start-major: rows s * B + b)."""
     sums = np.zeros((len(ROLLOUT_FEEDS), horizon))
     if not starts:
         return sums
-    state = concat_states([s for s, _ in at_starts], batch_dims(model))
-    predicted = torch.cat([p for _, p in at_starts])  # (n B, C, H, W)
+    state = concat_states(states, batch_dims(model))
     batch = frames.shape[0]
     index = torch.tensor(starts).repeat_interleave(batch)
     rows = torch.arange(batch).repeat(len(starts))
+    predicted = predictions[rows, index]  # (n B, C, H, W): each start's prediction of frame k
 
     def squared(prediction: torch.Tensor, h: int) -> float:
         return float(((prediction - frames[rows, index + h]) ** 2).sum((1, 2, 3)).double().sum())
@@ -135,8 +119,8 @@ def rollout_errors(model: torch.nn.Module, frames: torch.Tensor, actions: torch.
     many small operations).
     """
     starts = rollout_starts(frames.shape[0], horizon, every)
-    _, at_starts = _through(model, frames[None], actions[None], starts)
-    sums = _rollout_sums(model, frames[None], actions[None], starts, at_starts, horizon)
+    predictions, states = states_along(model, frames[None], actions[None], starts)
+    sums = _rollout_sums(model, frames[None], actions[None], predictions, starts, states, horizon)
     return sums[0], sums[1], len(starts)
 
 
@@ -162,8 +146,8 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         actions = torch.from_numpy(np.stack([np.asarray(episodes[e][keys.ACTION], dtype=np.float32) for e in ids]))
         starts = rollout_starts(length, horizon, every) if horizon > 0 else []
         if horizon > 0:  # horizon 0: next-frame scores only (`model` needs only `forward`)
-            predictions, at_starts = _through(model, frames, actions, starts)
-            roll += _rollout_sums(model, frames, actions, starts, at_starts, horizon)
+            predictions, states = states_along(model, frames, actions, starts)
+            roll += _rollout_sums(model, frames, actions, predictions, starts, states, horizon)
             roll_starts += len(starts) * len(ids)
         else:
             predictions = model(frames, actions).predictions
