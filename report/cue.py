@@ -107,13 +107,13 @@ def _long_differences(summaries: list[DelaySummary], ref: list[DelaySummary]) ->
     return [d for d in diffs if math.isfinite(d)], len(long)
 
 
+def _mean_or_nan(values: list[float]) -> float:
+    return float(np.mean(values)) if values else math.nan
+
+
 def long_delay_difference(seeds: list[list[DelaySummary]], reference: list[list[DelaySummary]]) -> list[float]:
     """Per seed, a network's mean gain minus `reference`'s over the long delays (nan where none is finite)."""
-    means = []
-    for summaries, ref in zip(seeds, reference):
-        finite, _ = _long_differences(summaries, ref)
-        means.append(float(np.mean(finite)) if finite else math.nan)
-    return means
+    return [_mean_or_nan(_long_differences(summaries, ref)[0]) for summaries, ref in zip(seeds, reference)]
 
 
 def title_verdict(candidates: dict[str, list[list[DelaySummary]]], reference: list[list[DelaySummary]],
@@ -123,12 +123,10 @@ def title_verdict(candidates: dict[str, list[list[DelaySummary]]], reference: li
     differences: dict[str, list[float]] = {}
     beats: dict[str, bool] = {}
     for name, seeds in candidates.items():
-        every = True
-        for summaries, ref in zip(seeds, reference):
-            finite, long = _long_differences(summaries, ref)
-            every = every and bool(finite) and len(finite) == long and all(d > MARGIN for d in finite)
-        differences[name] = long_delay_difference(seeds, reference)
-        beats[name] = every and bool(differences[name])
+        per_seed = [_long_differences(summaries, ref) for summaries, ref in zip(seeds, reference)]
+        differences[name] = [_mean_or_nan(finite) for finite, _ in per_seed]
+        beats[name] = bool(per_seed) and all(finite and len(finite) == long and all(d > MARGIN for d in finite)
+                                             for finite, long in per_seed)
     if not powered:
         return OPEN, differences
     if any(beats.values()):
