@@ -320,26 +320,25 @@ def step_once(g: Geometry, convs: Convs, frame: torch.Tensor, attention: torch.T
     return prediction, State(update.units, update.cells, update.mixed, prediction)
 
 
+class Trace(NamedTuple):
+    """Every step of a sequence as `step(..., return_internals=True)` returns it step after step, per layer
+    (B, T, ...): R^d_l(t + 1) `units` (N C_l channels), R_l(t + 1) `mixed`, X_l(t) `targets` (the frame at
+    l = 1); and `predictions` (B, T, C, H, W) of frame t + 1."""
+
+    units: list[torch.Tensor]
+    mixed: list[torch.Tensor]
+    targets: list[torch.Tensor]
+    predictions: torch.Tensor
+
+
 def trace_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,
-                   params: Parameters, state: State) -> tuple[list[torch.Tensor], list[torch.Tensor]]:
-    """Every step's R_l(t + 1) (B, T, C_l, h, w) and X_l(t) (B, T, A_l, h, w; the frame at l = 1) per layer,
-    what `step(..., return_internals=True)` returns as `mixed` and `targets`, without a graph."""
+                   params: Parameters, state: State) -> Trace:
+    """The `Trace` of a sequence, without a graph."""
     with torch.no_grad():
         run = _Forward(g, frames, attention, [float(v) for v in inv_tau.tolist()], params, state, keep=False,
                        record=True)
-    return ([torch.stack(m, 1) for m in run.recorded_mixed], [torch.stack(x, 1) for x in run.recorded_targets])
-
-
-def trace_internals_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,
-                             params: Parameters, state: State) -> tuple[list[torch.Tensor], list[torch.Tensor], torch.Tensor]:
-    """Every step's R^d_l(t + 1) (B, T, N C_l, h, w) and R_l(t + 1) (B, T, C_l, h, w) per layer, and the
-    prediction of frame t + 1 (B, T, C, H, W): what `step(..., return_internals=True)` returns step after step
-    (its unit outputs, mixed and prediction), without a graph."""
-    with torch.no_grad():
-        run = _Forward(g, frames, attention, [float(v) for v in inv_tau.tolist()], params, state, keep=False,
-                       record=True)
-    return ([torch.stack(u, 1) for u in run.recorded_units], [torch.stack(m, 1) for m in run.recorded_mixed],
-            torch.stack(run.recorded_predictions, 1))
+    return Trace([torch.stack(u, 1) for u in run.recorded_units], [torch.stack(m, 1) for m in run.recorded_mixed],
+                 [torch.stack(x, 1) for x in run.recorded_targets], torch.stack(run.recorded_predictions, 1))
 
 
 def run_sequence(g: Geometry, frames: torch.Tensor, attention: torch.Tensor, inv_tau: torch.Tensor,

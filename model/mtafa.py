@@ -48,8 +48,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from model.config import ModelConfig
-from model.fused import (Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once,
-                         trace_internals_sequence, trace_sequence)
+from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
                              sequence_loss, squared_pixel_error)
 
@@ -203,12 +202,18 @@ class MTAFAPredNet(nn.Module):
         """Per layer, every step's R_l(t + 1) (B, T, C_l, h, w) and X_l(t) (B, T, A_l, h, w; the frame at the
         bottom) from the zero state: the `mixed` and `targets` that `step(..., return_internals=True)` returns
         step after step, at the cost of a forward."""
+        traced, _ = self._trace(frames, actions)
+        return traced.mixed, traced.targets
+
+    def _trace(self, frames: torch.Tensor, actions: torch.Tensor):
+        """(model/fused.py's `Trace` of the sequence from the zero state, the attention (B, T, L, N) it used)."""
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         state = self.init_state(frames.shape[0], frames.device, frames.dtype)
-        return trace_sequence(self._geometry, frames, self._attention(actions), self.inverse_taus(),
-            self._fused_parameters(),
-            State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
+        attention = self._attention(actions)
+        return trace_sequence(self._geometry, frames, attention, self.inverse_taus(), self._fused_parameters(),
+                              State(list(state.unit_outputs), list(state.cells), list(state.mixed),
+                                    state.prediction)), attention
 
     @torch.no_grad()
     def trace_internals(self, frames: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, StepInternals]:
@@ -218,16 +223,10 @@ class MTAFAPredNet(nn.Module):
         `mixed` (B, T, C_l, h, w), `attention` (B, T, N) and `unit_images` (B, T, N, C_target_l, h, w);
         `errors` and `targets` are left empty. At the cost of a forward and one batched convolution per layer
         for the unit images."""
-        cfg = self.config
-        check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
-        state = self.init_state(frames.shape[0], frames.device, frames.dtype)
-        attention = self._attention(actions)  # (B, T, L, N)
-        units, mixed, predictions = trace_internals_sequence(
-            self._geometry, frames, attention, self.inverse_taus(), self._fused_parameters(),
-            State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
-        n = cfg.num_units
+        traced, attention = self._trace(frames, actions)
+        n = self.config.num_units
         unit_outputs, unit_images = [], []
-        for l, flat in enumerate(units):
+        for l, flat in enumerate(traced.units):
             per_unit = flat.unflatten(2, (n, -1))  # (B, T, N, C_l, h, w)
             alone = per_unit.flatten(0, 2)  # (B T N, C_l, h, w): each unit as if it were the whole mixture
             if l == 0:
@@ -236,7 +235,7 @@ class MTAFAPredNet(nn.Module):
                 image = F.relu(self.prediction_convs[l](alone))  # Eq 7
             unit_outputs.append(per_unit)
             unit_images.append(image.unflatten(0, per_unit.shape[:3]))
-        return predictions, StepInternals(unit_outputs=unit_outputs, mixed=mixed,
+        return traced.predictions, StepInternals(unit_outputs=unit_outputs, mixed=traced.mixed,
                                           attention=list(attention.unbind(2)), errors=[], targets=[],
                                           unit_images=unit_images)
 
