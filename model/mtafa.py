@@ -235,9 +235,9 @@ class MTAFAPredNet(nn.Module):
                 image = F.relu(self.prediction_convs[l](alone))  # Eq 7
             unit_outputs.append(per_unit)
             unit_images.append(image.unflatten(0, per_unit.shape[:3]))
-        return traced.predictions, StepInternals(unit_outputs=unit_outputs, mixed=traced.mixed,
-                                          attention=list(attention.unbind(2)), errors=[], targets=[],
-                                          unit_images=unit_images)
+        internals = StepInternals(unit_outputs=unit_outputs, mixed=traced.mixed, attention=list(attention.unbind(2)),
+                                  errors=[], targets=[], unit_images=unit_images)
+        return traced.predictions, internals
 
     def inverse_taus(self) -> torch.Tensor:
         """(L,) 1 / tau_l, the share of the new ConvLSTM output Eq 9 takes each step (trained with learn_taus)."""
