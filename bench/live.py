@@ -2,8 +2,9 @@
 
 perf (the default) = loop + memory:
   (a) loop: control steps/s on one thread: env + controller + copy_last (the loop without a real model), + the
-      model online (eager and TorchScript-traced step), + Rerun logging of every step to a file; the logged
-      rate as a fraction of the unlogged one, and the model's per-step latency (median, p99).
+      model online (eager, TorchScript-traced, and the C step linetracer-run uses), + Rerun logging of every
+      step to a file; the logged rate as a fraction of the unlogged one, and the model's per-step latency
+      (median, p99).
       Goals: >= 1,000 steps/s with the model online (20x real time); logging keeps >= 70% of that.
   (b) memory: RSS sampled every 1,000 steps of one long run (no logging, then with logging), and its slope
       by least squares over the second half (`--memory-steps 100000` for the full check).
@@ -104,8 +105,8 @@ def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> No
     copy_last = OnlineModel(build_model("copy_last", ModelConfig(image_shape=tuple(model.config.image_shape))),
                             "copy_last")
     eager = OnlineModel(model, "eager", jit=False)
-    traced = OnlineModel(model, "traced", jit=True)
-    fast = traced if traced.traced else eager
+    traced = OnlineModel(model, "traced", jit=True, native=False)
+    fast = OnlineModel(model, "fast", jit=True)  # what linetracer-run steps: the C step where it can
     num_layers, num_units = max(fast.num_layers, 1), max(fast.num_units, 1)
     env.reset(seed=0)
     foot, track = footprint_car(env), env.unwrapped.track
@@ -126,7 +127,8 @@ def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> No
 
     rows = [("env + controller + copy_last (no real model)", *_best_rate(plain(copy_last), repeats)),
             ("+ model online, eager step", *_best_rate(plain(eager), repeats)),
-            ("+ model online, traced step", *_best_rate(plain(fast), repeats)),
+            ("+ model online, TorchScript-traced step", *_best_rate(plain(traced), repeats)),
+            (f"+ model online, {fast.form} step (linetracer-run)", *_best_rate(plain(fast), repeats)),
             ("+ model online + Rerun file logging every step", *_best_rate(logged, repeats))]
     print(f"(a) closed loop on track base, {steps} steps x {repeats} runs (best), torch threads "
           f"{torch.get_num_threads()}, model {model.name}\n")
@@ -138,14 +140,15 @@ def _loop(model: torch.nn.Module, steps: int, repeats: int, workdir: Path) -> No
         print(f"| {name} | {rate:,.0f} | {cpu_rate:,.0f} | {rate * 0.02:.1f} | {lat['median_ms']:.3f} | "
               f"{lat['p99_ms']:.3f} |")
     for i, clock in ((1, "wall"), (2, "CPU")):
-        online, logged_rate = rows[2][i], rows[3][i]
+        online, logged_rate = rows[3][i], rows[4][i]
         fraction = logged_rate / online
         print(f"\n{clock}: model online {online:,.0f} steps/s (goal >= {GOAL_STEPS_PER_S:,}: "
               f"{'met' if online >= GOAL_STEPS_PER_S else 'NOT met'}); with logging {fraction:.1%} of it "
               f"(goal >= {GOAL_LOGGED_FRACTION:.0%}: {'met' if fraction >= GOAL_LOGGED_FRACTION else 'NOT met'}); "
-              f"traced step {rows[2][i] / rows[1][i]:.2f}x the eager loop")
+              f"{fast.form} step {rows[3][i] / rows[1][i]:.2f}x the eager loop, the trace "
+              f"{rows[2][i] / rows[1][i]:.2f}x")
     if not traced.traced:
-        print("(tracing failed: the traced rows step eagerly)")
+        print("(tracing failed: the traced row steps eagerly)")
     env.close()
 
 

@@ -5,9 +5,10 @@
 - Training: forward + backward + Adam step at batch 32 x T = 20 on two threads, in sequences/s.
   Goal for mtafa: >= 100 sequences/s. copy_last has nothing to train.
 - `--online-forms`: the mtafa online step in each form it can run in, interleaved block by block on one
-  thread: eager (`step_once`), the frozen TorchScript trace `linetracer-run` uses, and torch.compile
-  (inductor) with its Python and its C++ wrapper; per form the median, the ratio to the trace, the set-up
-  time and the largest difference from eager over the timed steps. Needs a C++ compiler for the compiled forms.
+  thread: eager (`step_once`), the frozen TorchScript trace, the C step `linetracer-run` uses
+  (live/native.py), and torch.compile (inductor) with its Python and its C++ wrapper; per form the median,
+  the ratio to the trace, the set-up time and the largest difference from eager over the timed steps (output
+  and state). Needs a C compiler for the C step, a C++ one for the compiled forms.
 - `--heads`: trains mtafa with the residual and the direct head on the same synthetic line sequences and
   compares their held-out error with copy-last-frame's.
 
@@ -26,7 +27,7 @@ from model import MODEL_NAMES, PRESETS, build_model
 from bench.args import ArgumentParser
 
 STEP_GOAL_MS = 0.5
-ONLINE_GOAL_MS = 0.3  # the training-speed issue's goal for the traced step
+ONLINE_GOAL_MS = 0.3  # the training-speed issue's goal for the online step
 TRAIN_GOAL_SEQ_S = 100.0
 
 
@@ -120,11 +121,17 @@ def online_forms(model: torch.nn.Module, steps: int, warmup: int, blocks: int = 
         leaves, spec = flatten_state(model.init_state(1))
         eager = _StepModule(model, spec, 0).eval()
         eager(frames[:, 0], actions[:, 0], *leaves)  # builds the step's matrices, which torch.compile reads
-        forms = {"eager": (eager, 0.0)}
+        forms = {"eager": (eager, 0.0, list)}  # form: (step, set-up seconds, its state -> the model's leaves)
         t0 = time.perf_counter()
-        online = OnlineModel(model, "traced", jit=True)
+        online = OnlineModel(model, "traced", jit=True, native=False)
         if online.traced:
-            forms["TorchScript trace (linetracer-run)"] = (online._plain, time.perf_counter() - t0)
+            forms["TorchScript trace"] = (online._plain, time.perf_counter() - t0, list)
+        t0 = time.perf_counter()
+        online = OnlineModel(model, "native", jit=True)
+        if online.form == "native":
+            forms["C step (linetracer-run)"] = (online._plain, time.perf_counter() - t0, online._native.unpack)
+        else:
+            print("C step: not available (no C compiler?)")
         if compiled:
             import torch._inductor.config as inductor_config
 
@@ -138,7 +145,7 @@ def online_forms(model: torch.nn.Module, steps: int, warmup: int, blocks: int = 
                 except Exception as err:  # no compiler toolchain, or an inductor failure: reported, not fatal
                     print(f"{label}: not available ({str(err).splitlines()[0][:120]})")
                     continue
-                forms[label] = (fn, time.perf_counter() - t0)
+                forms[label] = (fn, time.perf_counter() - t0, list)
         reference = []
         state = list(leaves)
         for k in range(frames.shape[1]):
@@ -148,18 +155,19 @@ def online_forms(model: torch.nn.Module, steps: int, warmup: int, blocks: int = 
         best = {name: float("inf") for name in forms}
         diff = {name: 0.0 for name in forms}
         for _ in range(blocks):
-            for name, (fn, _) in forms.items():
+            for name, (fn, _, unpack) in forms.items():
                 state, times = list(leaves), []
                 for k in range(frames.shape[1]):
                     start = time.perf_counter()
                     out = fn(frames[:, k], actions[:, k], *state)
                     times.append(time.perf_counter() - start)
-                    diff[name] = max(diff[name], max(float((a - b).abs().max()) for a, b in zip(out, reference[k])))
+                    tried = [out[0], *unpack(out[1:])]
+                    diff[name] = max(diff[name], max(float((a - b).abs().max()) for a, b in zip(tried, reference[k])))
                     state = list(out[1:])
                 times = sorted(times[warmup:])
                 best[name] = min(best[name], 1e3 * times[len(times) // 2])
     return [{"form": name, "median_ms": best[name], "setup_s": setup, "max_diff": diff[name]}
-            for name, (_, setup) in forms.items()]
+            for name, (_, setup, _) in forms.items()]
 
 
 def compare_heads(config, iterations: int, batch: int, steps: int, seed: int) -> Iterator[dict]:
@@ -237,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.online_forms:
         torch.manual_seed(0)
         rows = online_forms(build_model("mtafa", config), step_count, warmup, compiled=not args.quick)
-        traced = next((r["median_ms"] for r in rows if r["form"].startswith("TorchScript")), None)
+        traced = next((r["median_ms"] for r in rows if r["form"] == "TorchScript trace"), None)
         print(f"\nmtafa online step by form (batch 1, one thread, interleaved; goal <= {ONLINE_GOAL_MS} ms)")
         print("\n| form | median (ms) | / trace | set-up (s) | max abs diff from eager |")
         print("|---|---:|---:|---:|---:|")

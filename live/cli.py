@@ -59,7 +59,7 @@ def footprint_car(env: LineTracerEnv) -> np.ndarray:
 def build_predictors(cfg: LiveConfig, image_shape: tuple[int, int]) -> tuple[OnlineModel, list[OnlineModel], dict]:
     """The driving predictor, the side-by-side baselines, and the driving one's checkpoint facts."""
     model, facts = resolve_model(cfg.checkpoint, cfg.model, image_shape)
-    predictor = OnlineModel(model, facts["model"], jit=cfg.jit)
+    predictor = OnlineModel(model, facts["model"], jit=cfg.jit, native=cfg.native)
     if cfg.compensate and facts["model"] == "copy_last":
         raise LiveError("--compensate needs a model that predicts motion: copy_last's K-step rollout is the "
                         "delayed frame itself (pass --checkpoint)")
@@ -71,7 +71,7 @@ def build_predictors(cfg: LiveConfig, image_shape: tuple[int, int]) -> tuple[Onl
         while label in taken:
             label, n = f"{ckpt['model_name']}#{n}", n + 1
         taken.add(label)
-        baselines.append(OnlineModel(other, label, jit=cfg.jit))
+        baselines.append(OnlineModel(other, label, jit=cfg.jit, native=cfg.native))
     return predictor, baselines, facts
 
 

@@ -81,8 +81,11 @@ class LiveConfig:
     threads: int = 1
     """torch CPU threads (1: the model shares one core with the simulator)."""
     jit: bool = True
-    """Trace the model's step with TorchScript (about 30% faster at batch 1); checked against eager steps
-    first, and eager is used if they disagree."""
+    """Run the model's step compiled: MT-AFA-PredNet's C step (see --native), else a TorchScript trace (about
+    2x eager at batch 1); each is checked against eager steps first, and eager is used if they disagree."""
+    native: bool = True
+    """With --jit, MT-AFA-PredNet's step in C (live/native_step.c, built once with the system's C compiler;
+    about 4x the trace); without a compiler, or with --no-native, the trace."""
     progress: bool = True
     """Show a progress bar."""
 

@@ -1,5 +1,5 @@
-"""A predictor in the control loop: `OnlineModel` wraps `model.step` for numpy frames and commands (optionally
-traced with TorchScript), `FrameScore` scores predictions as their frames arrive (with the scorer and the
+"""A predictor in the control loop: `OnlineModel` wraps `model.step` for numpy frames and commands (compiled
+where it can be: MT-AFA-PredNet's C step, live/native.py, else a TorchScript trace), `FrameScore` scores predictions as their frames arrive (with the scorer and the
 open-loop rollout of `linetracer-eval`, train/scoring.py), `LatencyHistogram` keeps per-step latencies in
 constant memory.
 
@@ -18,6 +18,7 @@ import warnings
 import numpy as np
 import torch
 
+from live.native import NativeStep
 from model.interface import StateSpec, flatten_state, unflatten_state
 from train.internals import has_layers, layer_shape
 from train.scoring import FrameErrors, rollout
@@ -28,6 +29,13 @@ log = logging.getLogger(__name__)
 # random steps, or the eager step is used.
 TRACE_TOLERANCE = 1e-5
 TRACE_CHECK_STEPS = 5
+
+
+def _check_inputs(image_shape: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """The frames (binary, 30% lit) and commands a compiled step is checked on against eager."""
+    gen = torch.Generator().manual_seed(0)
+    frames = (torch.rand(TRACE_CHECK_STEPS + 1, 1, 1, *image_shape, generator=gen) > 0.7).float()
+    return frames, torch.randn(TRACE_CHECK_STEPS + 1, 1, 2, generator=gen) * 5
 
 
 class _StepModule(torch.nn.Module):
@@ -53,7 +61,7 @@ class OnlineModel:
     """One predictor stepped one frame at a time. `step(frame, command)` feeds i_k (H, W) uint8 and u_k (2,)
     rad/s, scores the previous prediction (`score`), and keeps the prediction of i_{k+1} in `prediction`."""
 
-    def __init__(self, model: torch.nn.Module, label: str, jit: bool = True) -> None:
+    def __init__(self, model: torch.nn.Module, label: str, jit: bool = True, native: bool = True) -> None:
         self.model = model.eval()
         self.label = label
         self.name = str(getattr(model, "name", label))
@@ -66,28 +74,69 @@ class OnlineModel:
             self._spec = flatten_state(model.init_state(1))[1]
         self.num_layers, self.num_units = layer_shape(model)
         self.has_representations = has_layers(model)
-        self._plain = self._with_attention = None
-        self.traced = False
+        self._plain = self._with_attention = self._native = None
+        self.form = "eager"
+        """The step in use: "native" (live/native.py's C step), "traced" (TorchScript) or "eager"."""
         if jit and any(True for _ in model.parameters()):
-            self._plain = self._trace(0)
-            self._with_attention = self._trace(self.num_layers) if self.num_layers else self._plain
-            self.traced = self._plain is not None and self._with_attention is not None
-            if not self.traced:
-                self._plain = self._with_attention = None
+            if native:
+                self._use_native()
+            if self._plain is None:
+                self._plain = self._trace(0)
+                self._with_attention = self._trace(self.num_layers) if self.num_layers else self._plain
+                if self._plain is not None and self._with_attention is not None:
+                    self.form = "traced"
+                else:
+                    self._plain = self._with_attention = None
         self.reset()
 
+    @property
+    def traced(self) -> bool:
+        """A compiled step is in use (native or TorchScript), not the eager one."""
+        return self.form != "eager"
+
     # --- set-up ----------------------------------------------------------------------------------
+    def _use_native(self) -> None:
+        """live/native.py's C step where it exists and agrees with eager (both forms: with and without the
+        attention); a log line says why not otherwise."""
+        plain, why = NativeStep.create(self.model)
+        with_attention = NativeStep.create(self.model, attention=True)[0] if plain is not None else None
+        if plain is None or with_attention is None:
+            log.info("%s: no native step (%s); tracing", self.label, why or "failed")
+            return
+        worst = max(self._disagreement(plain, 0, plain.unpack),
+                    self._disagreement(with_attention, self.num_layers, with_attention.unpack))
+        if not worst <= TRACE_TOLERANCE:
+            log.warning("%s: the native step differs from eager by %.3g; tracing", self.label, worst)
+            return
+        self._plain, self._with_attention, self._native, self.form = plain, with_attention, plain, "native"
+
+    def _disagreement(self, step, attention_layers: int, unpack=list) -> float:
+        """The largest |difference| between `step` and the eager step over outputs and state, on
+        TRACE_CHECK_STEPS random steps from a state that has seen a frame; `unpack` turns `step`'s state into
+        the model's leaves."""
+        module = _StepModule(self.model, self._spec, attention_layers).eval()
+        skip = 2 if attention_layers else 1  # outputs before the state
+        frames, actions = _check_inputs(self.image_shape)
+        with torch.no_grad():
+            leaves = list(module(frames[0], actions[0], *flatten_state(self.model.init_state(1))[0])[skip:])
+            eager_leaves, leaves_tried, worst = leaves, leaves, 0.0
+            for t in range(1, TRACE_CHECK_STEPS + 1):
+                eager_out = module(frames[t], actions[t], *eager_leaves)
+                out = step(frames[t], actions[t], *leaves_tried)
+                tried = [*out[:skip], *unpack(out[skip:])]
+                worst = max(worst, *(float((a - b).abs().max()) for a, b in zip(eager_out, tried)))
+                eager_leaves, leaves_tried = list(eager_out[skip:]), list(out[skip:])
+        return worst
+
     def _trace(self, attention_layers: int):
         """A frozen traced step, or None (with a warning) if tracing fails or disagrees with eager."""
         module = _StepModule(self.model, self._spec, attention_layers).eval()
         skip = 2 if attention_layers else 1  # outputs before the state leaves
-        gen = torch.Generator().manual_seed(0)
-        frames = (torch.rand(TRACE_CHECK_STEPS + 1, 1, 1, *self.image_shape, generator=gen) > 0.7).float()
-        actions = torch.randn(TRACE_CHECK_STEPS + 1, 1, 2, generator=gen) * 5
+        frames, actions = _check_inputs(self.image_shape)
         try:
             # TorchScript is deprecated in favour of torch.compile, which needs a compiler toolchain and
             # minutes of compile time on a small CPU; tracing takes a second and still works. Tracer warnings
-            # are what the comparison with eager steps below checks.
+            # are what the comparison with eager steps checks.
             with torch.no_grad(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", DeprecationWarning)
                 warnings.simplefilter("ignore", torch.jit.TracerWarning)
@@ -96,14 +145,7 @@ class OnlineModel:
                 leaves = list(module(frames[0], actions[0], *leaves)[skip:])
                 traced = torch.jit.freeze(torch.jit.trace(module, (frames[0], actions[0], *leaves),
                                                           check_trace=False))
-                eager_leaves, traced_leaves = leaves, leaves
-                worst = 0.0
-                for t in range(1, TRACE_CHECK_STEPS + 1):
-                    eager_out = module(frames[t], actions[t], *eager_leaves)
-                    traced_out = traced(frames[t], actions[t], *traced_leaves)
-                    worst = max(worst, *(float((a - b).abs().max()) for a, b in zip(eager_out, traced_out)))
-                    eager_leaves = list(eager_out[skip:])
-                    traced_leaves = list(traced_out[skip:])
+                worst = self._disagreement(traced, attention_layers)
         except Exception as err:  # tracing is an optimisation: any failure falls back to eager
             log.warning("%s: TorchScript tracing failed (%s); stepping eagerly", self.label,
                         str(err).splitlines()[0] if str(err) else type(err).__name__)
@@ -138,7 +180,7 @@ class OnlineModel:
         x = torch.from_numpy(frame.astype(np.float32).reshape(self._input_shape))  # (1, 1, H, W)
         weights = reps = None
         if internals or (attention and self._with_attention is None):
-            state = unflatten_state(self._leaves, self._spec)
+            state = unflatten_state(self._model_leaves(), self._spec)
             prediction, state, inside = self.model.step(x, command, state, return_internals=True)
             self._leaves = flatten_state(state)[0]
             if inside is not None and inside.attention:
@@ -146,7 +188,7 @@ class OnlineModel:
             if internals and inside is not None and inside.unit_outputs:
                 reps = [u[0].numpy() for u in inside.unit_outputs]  # (N, C, h, w) per layer
         elif self._plain is None:
-            state = unflatten_state(self._leaves, self._spec)
+            state = unflatten_state(self._model_leaves(), self._spec)
             prediction, state, _ = self.model.step(x, command, state)
             self._leaves = flatten_state(state)[0]
         else:
@@ -162,6 +204,10 @@ class OnlineModel:
         self.prediction = prediction.numpy().reshape(self.image_shape)  # (H, W), a view
         self.latency.add(time.perf_counter() - t0)
         return self.prediction, weights, reps
+
+    def _model_leaves(self) -> list[torch.Tensor]:
+        """The state as the model's leaves (the native step keeps it as one flat tensor)."""
+        return self._native.unpack(self._leaves) if self._native is not None else self._leaves
 
     def rollout(self, commands: list[torch.Tensor], feed: str = "binary") -> np.ndarray:
         """Open loop from the current state: feed the stored prediction back as the frame with each of

@@ -8,5 +8,7 @@ def test_live_benchmark_perf_tables(tiny_checkpoint, capsys):
                        "--memory-steps", "2000"]) == 0
     out = capsys.readouterr().out
     assert "+ model online + Rerun file logging every step" in out
+    assert "| + model online, TorchScript-traced step |" in out
+    assert "step (linetracer-run) |" in out
     assert "| model online, no logging |" in out and "| model online + Rerun file logging |" in out
     assert "Recovered fraction" not in out  # the delay experiment is the report's (report/delay.py)
