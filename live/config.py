@@ -85,7 +85,7 @@ class LiveConfig:
     2x eager at batch 1); each is checked against eager steps first, and eager is used if they disagree."""
     native: bool = True
     """With --jit, MT-AFA-PredNet's step in C (live/native_step.c, built once with the system's C compiler;
-    about 4x the trace); without a compiler, or with --no-native, the trace."""
+    a fifth of the trace's time a step); without a compiler, or with --no-native, the trace."""
     progress: bool = True
     """Show a progress bar."""
 

@@ -7,6 +7,7 @@ import pytest
 import live.cli
 from live import LiveError, shipped_checkpoint
 from live.cli import main
+from live.native import load_library
 from tests.viz.rrd import assert_verified, assert_views_have_data, read_blueprint, read_recording
 from viz import paths
 
@@ -43,12 +44,19 @@ def test_copy_last_without_checkpoint_writes_a_verified_recording_and_metrics(tm
     assert_views_have_data(read_blueprint(rrd), rec)
 
 
+def test_no_native_runs_the_trace(tmp_path, tiny_checkpoint):
+    rc, out = _run(tmp_path, "--checkpoint", str(tiny_checkpoint), "--steps", "5", "--rerun", "none", "--no-native")
+    assert rc == 0
+    assert json.loads((out / "metrics.json").read_text())["model"]["form"] == "traced"
+
+
 def test_checkpoint_run_logs_attention_and_representations_and_scores_baselines(tmp_path, tiny_checkpoint):
     rc, out = _run(tmp_path, "--checkpoint", str(tiny_checkpoint), "--steps", "120", "--representation-every", "50",
                    "--baselines", str(tiny_checkpoint), "--record")
     assert rc == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["model"]["name"] == "mtafa" and metrics["model"]["traced"]
+    assert metrics["model"]["form"] == ("native" if load_library()[0] is not None else "traced")
     assert metrics["checkpoint"]["checkpoint"] == str(tiny_checkpoint)
     # The same checkpoint as a baseline sees the same frames and commands: the same error.
     assert metrics["baselines"]["mtafa#2"]["mse_soft"] == pytest.approx(metrics["model"]["mse_soft"], rel=1e-6)
