@@ -59,6 +59,17 @@ def _compiler() -> str | None:
     return None
 
 
+def _machine() -> str:
+    """The architecture and, on Linux, the CPU's instruction-set flags (what -march=native compiles for)."""
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as info:
+            flags = next((line.split(":", 1)[1].strip() for line in info if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    return f"{platform.machine()} {platform.processor()} {flags}"
+
+
 def cache_dir() -> Path:
     return Path(os.environ.get("LINETRACER_CACHE") or Path.home() / ".cache" / "linetracer") / "native"
 
@@ -70,8 +81,10 @@ def load_library() -> tuple[ctypes.CDLL | None, str]:
     if compiler is None:
         return None, "no C compiler (set CC)"
     source = SOURCE.read_bytes()
-    machine = f"{platform.machine()} {platform.processor()} {platform.node()}"
-    # -march=native where the compiler takes it (gcc and clang on x86-64); the cache key names the machine.
+    machine = _machine()
+    why = "failed"
+    # -march=native where the compiler takes it (gcc and clang on x86-64); the cache key names the CPU's
+    # instruction sets, so a cache shared between machines never hands one another's build.
     for flags in ((*_FLAGS, "-march=native"), _FLAGS):
         key = hashlib.sha256(source + repr((compiler, flags, machine)).encode()).hexdigest()[:16]
         path = cache_dir() / f"native_step-{key}.so"
@@ -83,24 +96,25 @@ def load_library() -> tuple[ctypes.CDLL | None, str]:
                     result = subprocess.run([compiler, *flags, "-o", str(built), str(SOURCE), "-lm"],
                                             capture_output=True, text=True, timeout=120)
                     if result.returncode != 0:
-                        reason = (result.stderr.strip().splitlines() or ["failed"])[-1][:200]
-                        log.debug("native step: %s %s: %s", compiler, " ".join(flags), reason)
+                        why = (result.stderr.strip().splitlines() or ["failed"])[-1][:200]
+                        log.debug("native step: %s %s: %s", compiler, " ".join(flags), why)
                         continue
                     os.replace(built, path)  # atomic: another process never loads half a file
             except (OSError, subprocess.SubprocessError) as err:
                 return None, f"compiling the native step failed ({err})"
         try:
             library = ctypes.CDLL(str(path))
-        except OSError as err:
+            abi = library.lt_abi()
+        except (OSError, AttributeError) as err:
             return None, f"loading {path} failed ({err})"
-        if library.lt_abi() != ABI:
-            return None, f"{path} is ABI {library.lt_abi()}, expected {ABI}"
+        if abi != ABI:
+            return None, f"{path} is ABI {abi}, expected {ABI}"
         library.lt_scratch_floats.argtypes = [ctypes.POINTER(_Net)]
         library.lt_scratch_floats.restype = ctypes.c_long
         library.lt_step.argtypes = [ctypes.POINTER(_Net), *[ctypes.c_void_p] * 6]
         library.lt_step.restype = ctypes.c_int
         return library, ""
-    return None, f"{Path(compiler).name} could not compile {SOURCE.name}"
+    return None, f"{Path(compiler).name} could not compile {SOURCE.name} ({why})"
 
 
 def _conv_weight(weight: torch.Tensor, bias: torch.Tensor | None, scale: torch.Tensor | None = None

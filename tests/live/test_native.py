@@ -2,6 +2,9 @@
 no compiler, a compiler that fails, a model it does not cover."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -174,7 +177,7 @@ def test_a_compiler_that_fails_leaves_the_trace(fresh_library, monkeypatch, tmp_
     failing.chmod(0o755)
     monkeypatch.setenv("CC", str(failing))
     library, why = load_library()
-    assert library is None and "could not compile" in why
+    assert library is None and "could not compile" in why and "out of luck" in why
     assert not list((fresh_library / "native").glob("*.so"))  # nothing half-written left in the cache
 
 
@@ -187,3 +190,18 @@ def test_the_compiled_step_is_cached_and_reused(fresh_library):
     load_library.cache_clear()
     assert load_library()[0] is not None
     assert [p.stat().st_mtime_ns for p in (fresh_library / "native").glob("native_step-*.so")] == [stamp]
+
+
+@needs_compiler
+def test_a_corrupt_cached_library_is_refused_and_the_trace_runs(fresh_library):
+    assert load_library()[0] is not None
+    (built,) = (fresh_library / "native").glob("native_step-*.so")
+    built.unlink()  # a new file in its place: this process's mapping of the library stays intact
+    built.write_bytes(b"not a shared object")
+    # A fresh process: this one would be handed the library it already loaded from that path.
+    script = ("from live.native import load_library; from live.online import OnlineModel; "
+              "from model import PRESETS, build_model; library, why = load_library(); print(library is None, why); "
+              "print(OnlineModel(build_model('mtafa', PRESETS['table1']), 'mtafa').form)")
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                         env={**os.environ, "LINETRACER_CACHE": str(fresh_library)}).stdout.splitlines()
+    assert out[0].startswith("True loading") and out[1] == "traced"
