@@ -84,7 +84,7 @@ class LiveConfig:
     """Run the model's step compiled: MT-AFA-PredNet's C step (see --native), else a TorchScript trace (about
     2x eager at batch 1); each is checked against eager steps first, and eager is used if they disagree."""
     native: bool = True
-    """With --jit, MT-AFA-PredNet's step in C (live/native_step.c, built once with the system's C compiler;
+    """With --jit, MT-AFA-PredNet's step in C (model/native.c, built once with the system's C compiler;
     a fifth of the trace's time a step); without a compiler, or with --no-native, the trace."""
     progress: bool = True
     """Show a progress bar."""

@@ -47,7 +47,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from model import native
 from model.config import ModelConfig
+from model.convs import MAX_UNROLLED_ENTRIES
 from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
                              sequence_loss, squared_pixel_error)
@@ -152,7 +154,12 @@ class MTAFAPredNet(nn.Module):
         flat_state = [*state.unit_outputs, *state.cells, *state.mixed, state.prediction]
         L = cfg.num_layers
         if torch.is_grad_enabled():
-            outputs = SequenceFunction.apply(self._geometry, frames, attention, inv_tau, *params.flat(), *flat_state)
+            geometry = self._geometry
+            if native.sequence_available(geometry, frames):
+                outputs = native.NativeSequenceFunction.apply(geometry, self._native_lib_layers, cfg.image_shape,
+                                                              frames, attention, inv_tau, *params.flat(), *flat_state)
+            else:
+                outputs = SequenceFunction.apply(geometry, frames, attention, inv_tau, *params.flat(), *flat_state)
             predictions, layer_errors, squared = outputs[:3]
             final = PredNetState(tuple(outputs[3:3 + L]), tuple(outputs[3 + L:3 + 2 * L]),
                                  tuple(outputs[3 + 2 * L:3 + 3 * L]), outputs[3 + 3 * L])
@@ -270,6 +277,17 @@ class MTAFAPredNet(nn.Module):
             self._step_cache = (versions, Convs(self._geometry, self._fused_parameters(), self._layer_shapes,
                                                  backward=False))
         return self._step_cache[1]
+
+    @property
+    def _native_lib_layers(self) -> tuple[bool, ...]:
+        """Per layer, whether model/native.py leaves the gate convolution to torch's kernels: where model/fused.py
+        runs it as a library convolution, not as one unrolled matrix (the same size rule, model/convs.py)."""
+        cfg = self.config
+        flags = []
+        for l, conv in enumerate(self.gate_convs):
+            h, w = cfg.layer_shape(l)
+            flags.append((h * w) ** 2 * conv.weight.shape[0] * conv.weight.shape[1] > MAX_UNROLLED_ENTRIES)
+        return tuple(flags)
 
     @property
     def _layer_shapes(self) -> list[tuple[int, int]]:

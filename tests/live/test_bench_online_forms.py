@@ -5,7 +5,7 @@ minutes: the bench)."""
 import torch
 
 from bench.model import online_forms
-from live.native import load_library
+from model.native import load_library
 from model import PRESETS, build_model
 
 

@@ -7,7 +7,7 @@ import pytest
 import live.cli
 from live import LiveError, shipped_checkpoint
 from live.cli import main
-from live.native import load_library
+from model.native import load_library
 from tests.viz.rrd import assert_verified, assert_views_have_data, read_blueprint, read_recording
 from viz import paths
 

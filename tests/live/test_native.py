@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-import live.native as native
-from live.native import NativeStep, load_library
+import model.native as native
+from live.native import NativeStep
+from model.native import load_library
 from live.online import OnlineModel, _StepModule
 from model import PRESETS, ModelConfig, build_model
 from model.interface import flatten_state, unflatten_state
@@ -184,18 +185,18 @@ def test_a_compiler_that_fails_leaves_the_trace(fresh_library, monkeypatch, tmp_
 @needs_compiler
 def test_the_compiled_step_is_cached_and_reused(fresh_library):
     assert load_library()[0] is not None
-    built = list((fresh_library / "native").glob("native_step-*.so"))
+    built = list((fresh_library / "native").glob("native-*.so"))
     assert len(built) == 1
     stamp = built[0].stat().st_mtime_ns
     load_library.cache_clear()
     assert load_library()[0] is not None
-    assert [p.stat().st_mtime_ns for p in (fresh_library / "native").glob("native_step-*.so")] == [stamp]
+    assert [p.stat().st_mtime_ns for p in (fresh_library / "native").glob("native-*.so")] == [stamp]
 
 
 @needs_compiler
 def test_a_corrupt_cached_library_is_refused_and_the_trace_runs(fresh_library):
     assert load_library()[0] is not None
-    (built,) = (fresh_library / "native").glob("native_step-*.so")
+    (built,) = (fresh_library / "native").glob("native-*.so")
     built.unlink()  # a new file in its place: this process's mapping of the library stays intact
     built.write_bytes(b"not a shared object")
     # A fresh process: this one would be handed the library it already loaded from that path.
