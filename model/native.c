@@ -187,6 +187,17 @@ static inline __attribute__((always_inline)) void lstm_update(const float *gates
     }
 }
 
+/* y[i] += a x[i] for i < n; the channel counts of a layer (4, 8) as fixed-size loops the compiler unrolls into
+ * vector operations. */
+static inline __attribute__((always_inline)) void axpy(float *restrict y, float a, const float *restrict x, int n) {
+    switch (n) {
+    case 4: for (int i = 0; i < 4; i++) y[i] += a * x[i]; break;
+    case 8: for (int i = 0; i < 8; i++) y[i] += a * x[i]; break;
+    case 16: for (int i = 0; i < 16; i++) y[i] += a * x[i]; break;
+    default: for (int i = 0; i < n; i++) y[i] += a * x[i]; break;
+    }
+}
+
 /* The interior of a zero-bordered HWC buffer: pixel (y, x) of an h x w map. */
 static inline float *interior(float *pad, int w, int k, int ld, int y, int x) {
     int r = k / 2;
@@ -294,7 +305,7 @@ int lt_step(const lt_net *n, const float *frame, const float *action, const floa
                     const float *wk = wt + (long)((y % pool) * pool + x % pool) * cu * C;
                     for (int o = 0; o < C; o++) dst[o] = bias[o];
                     for (int c = 0; c < cu; c++)
-                        for (int o = 0; o < C; o++) dst[o] += src[c] * wk[c * C + o];
+                        axpy(dst, src[c], wk + c * C, C);
                 }
         }
         float *gates = s.conv_out;
@@ -313,7 +324,7 @@ int lt_step(const lt_net *n, const float *frame, const float *action, const floa
             const float *u = units + (long)p * nc;
             for (int c = 0; c < C; c++) m[c] = 0.0f;
             for (int d = 0; d < N; d++)
-                for (int c = 0; c < C; c++) m[c] += a[d] * u[d * C + c];
+                axpy(m, a[d], u + d * C, C);
         }
     }
 
@@ -392,7 +403,7 @@ typedef struct {
 typedef struct {
     float *padE[LT_MAXL], *padM[LT_MAXL], *padG[LT_MAXL];            /* inputs of the convolutions done here */
     float *padDlogit, *padDupp[LT_MAXL], *padDpre[LT_MAXL], *padDz[LT_MAXL]; /* their output gradients */
-    float *out, *out2, *dlogit, *dupp, *dpre, *dz, *grad_in, *gu, *dzb; /* per-sample temporaries */
+    float *out, *out2, *dlogit, *dupp, *dpre, *dz, *grad_in, *gu, *dzb, *act; /* per-sample temporaries */
 } seq_scratch_t;
 
 static long pad_size(const lt_net *n, int l, int channels) { return padded_pixels(n, l) * channels; }
@@ -427,6 +438,7 @@ static long seq_layout(const lt_seq *q, seq_scratch_t *s) {
     TAKE(s->grad_in, most);
     TAKE(s->gu, most);
     TAKE(s->dzb, most);
+    TAKE(s->act, most);
     return at;
 }
 #undef TAKE
@@ -441,28 +453,45 @@ static void pad_copy(float *pad, int h, int w, int k, int ld_pad, const float *s
 }
 
 /* dw[ky][kx][c][o] += sum_p in[p + tap][c] dout[p][o] for the cin channels of a zero-bordered input and the opad
- * channels of dout (ldo floats a pixel, ldo >= opad); db[o] += sum_p dout[p][o] where db is given. */
+ * channels of dout (ldo floats a pixel, ldo >= opad), in blocks of up to NB vectors of output channels held in
+ * registers; db[o] += sum_p dout[p][o] where db is given. */
+#define WGRAD_BLOCK(NB)                                                                                         \
+    static void wgrad_block##NB(const float *in, int ld, int cin, int h, int w, int k, const float *dout,       \
+                                int ldo, int opad, int v0, float *dw) {                                         \
+        int wp = w + k - 1;                                                                                     \
+        for (int ky = 0; ky < k; ky++)                                                                          \
+            for (int kx = 0; kx < k; kx++)                                                                      \
+                for (int c = 0; c < cin; c++) {                                                                 \
+                    float *row = dw + ((long)(ky * k + kx) * cin + c) * opad + 8 * v0;                          \
+                    v8 acc[NB];                                                                                 \
+                    for (int b = 0; b < NB; b++) acc[b] = (v8){0};                                              \
+                    for (int y = 0; y < h; y++) {                                                               \
+                        const float *px = in + ((long)(y + ky) * wp + kx) * ld + c;                             \
+                        const float *g = dout + (long)y * w * ldo + 8 * v0;                                     \
+                        for (int x = 0; x < w; x++, px += ld, g += ldo) {                                       \
+                            float v = *px;                                                                      \
+                            for (int b = 0; b < NB; b++) acc[b] += v * *(const v8u *)(g + 8 * b);              \
+                        }                                                                                       \
+                    }                                                                                           \
+                    for (int b = 0; b < NB; b++) *(v8u *)(row + 8 * b) += acc[b];                               \
+                }                                                                                               \
+    }
+WGRAD_BLOCK(1)
+WGRAD_BLOCK(2)
+WGRAD_BLOCK(3)
+WGRAD_BLOCK(4)
+
 static void conv_weight_grad(const float *in, int ld, int cin, int h, int w, int k, const float *dout, int ldo,
                              int opad, float *dw, float *db) {
-    int wp = w + k - 1, vectors = opad / 8;
-    for (int ky = 0; ky < k; ky++)
-        for (int kx = 0; kx < k; kx++)
-            for (int c = 0; c < cin; c++) {
-                float *row = dw + ((long)(ky * k + kx) * cin + c) * opad;
-                for (int v0 = 0; v0 < vectors; v0 += 4) {
-                    int nb = vectors - v0 < 4 ? vectors - v0 : 4;
-                    v8 acc[4] = {{0}, {0}, {0}, {0}};
-                    for (int y = 0; y < h; y++) {
-                        const float *px = in + ((long)(y + ky) * wp + kx) * ld + c;
-                        const float *g = dout + (long)y * w * ldo + 8 * v0;
-                        for (int x = 0; x < w; x++, px += ld, g += ldo) {
-                            float v = *px;
-                            for (int b = 0; b < nb; b++) acc[b] += v * *(const v8u *)(g + 8 * b);
-                        }
-                    }
-                    for (int b = 0; b < nb; b++) *(v8u *)(row + 8 * (v0 + b)) += acc[b];
-                }
-            }
+    int vectors = opad / 8;
+    for (int v0 = 0; v0 < vectors; v0 += 4) {
+        switch (vectors - v0 >= 4 ? 4 : vectors - v0) {
+        case 4: wgrad_block4(in, ld, cin, h, w, k, dout, ldo, opad, v0, dw); break;
+        case 3: wgrad_block3(in, ld, cin, h, w, k, dout, ldo, opad, v0, dw); break;
+        case 2: wgrad_block2(in, ld, cin, h, w, k, dout, ldo, opad, v0, dw); break;
+        default: wgrad_block1(in, ld, cin, h, w, k, dout, ldo, opad, v0, dw); break;
+        }
+    }
     if (db)
         for (long p = 0; p < (long)h * w; p++)
             for (int o = 0; o < opad; o++) db[o] += dout[p * ldo + o];
@@ -473,10 +502,11 @@ static inline float relu(float x) { return x > 0.0f ? x : 0.0f; }
 static long rows(const lt_seq *q, int t, int b) { return (long)t * q->B + b; }
 
 /* Eq 9 over one sample's n = h w N C values, the gates block-major (i, f, o, sigmoid(2 g), n each). */
-static inline __attribute__((always_inline)) void seq_lstm(const float *sig, long n, float it, const float *c_old,
-                                                           const float *u_old, float *c_new, float *u_new, float *ct,
-                                                           const int leak_cell, const int exact) {
-    const float *i_g = sig, *f_g = sig + n, *o_g = sig + 2 * n, *s_g = sig + 3 * n;
+static inline __attribute__((always_inline)) void seq_lstm(const float *restrict sig, long n, float it,
+                                                           const float *restrict c_old, const float *restrict u_old,
+                                                           float *restrict c_new, float *restrict u_new,
+                                                           float *restrict ct, const int leak_cell, const int exact) {
+    const float *restrict i_g = sig, *restrict f_g = sig + n, *restrict o_g = sig + 2 * n, *restrict s_g = sig + 3 * n;
     for (long e = 0; e < n; e++) {
         float cell = f_g[e] * c_old[e] + i_g[e] * (2.0f * s_g[e] - 1.0f);
         if (leak_cell) cell = c_old[e] + it * (cell - c_old[e]);
@@ -489,11 +519,13 @@ static inline __attribute__((always_inline)) void seq_lstm(const float *sig, lon
 
 /* Undo seq_lstm: from the units' and cells' gradients of S_{t+1} (gu with Eq 10's share already in), the gates'
  * pre-activation gradients block-major into dz (g's for the module's weights, not doubled) and S_t's. */
-static inline __attribute__((always_inline)) void seq_lstm_back(const float *sig, long n, float it,
-                                                                const float *c_old, const float *ct, const float *gu,
-                                                                const float *dc, float *dz, float *du_prev,
-                                                                float *dc_prev, const int leak_cell, const int exact) {
-    const float *i_g = sig, *f_g = sig + n, *o_g = sig + 2 * n, *s_g = sig + 3 * n;
+static inline __attribute__((always_inline)) void seq_lstm_back(const float *restrict sig, long n, float it,
+                                                                const float *restrict c_old, const float *restrict ct,
+                                                                const float *restrict gu, const float *restrict dc,
+                                                                float *restrict dz, float *restrict du_prev,
+                                                                float *restrict dc_prev, const int leak_cell,
+                                                                const int exact) {
+    const float *restrict i_g = sig, *restrict f_g = sig + n, *restrict o_g = sig + 2 * n, *restrict s_g = sig + 3 * n;
     for (long e = 0; e < n; e++) {
         float gout = exact ? gu[e] : gu[e] * it;
         du_prev[e] = exact ? 0.0f : gu[e] * (1.0f - it);
@@ -628,12 +660,11 @@ int lt_seq_layer(lt_seq *q, int t, int l, const float *z) {
         }
         float *sig = q->SIG[l] + rows(q, t, b) * hw * four;
         const long flat = (long)hw * nc;
+        float *act = s.act;
+        for (long i = 0; i < (long)hw * ldz; i++) act[i] = sigmoid(zb[i]);
         for (int p = 0; p < hw; p++)
-            for (int blk = 0; blk < 4; blk++) {
-                const float *src = zb + (long)p * ldz + blk * nc;
-                float *dst = sig + blk * flat + (long)p * nc;
-                for (int j = 0; j < nc; j++) dst[j] = sigmoid(src[j]);
-            }
+            for (int blk = 0; blk < 4; blk++)
+                memcpy(sig + blk * flat + (long)p * nc, act + (long)p * ldz + blk * nc, sizeof(float) * nc);
         const float *c_old = q->CELL[l] + rows(q, t, b) * flat, *u_old = q->UNIT[l] + rows(q, t, b) * flat;
         float *units = q->UNIT[l] + rows(q, t + 1, b) * flat, *cells = q->CELL[l] + rows(q, t + 1, b) * flat;
         float *ct = q->CT[l] + rows(q, t, b) * flat;
@@ -647,7 +678,7 @@ int lt_seq_layer(lt_seq *q, int t, int l, const float *z) {
             const float *u = units + (long)p * nc;
             for (int c = 0; c < C; c++) m[c] = 0.0f;
             for (int d = 0; d < N; d++)
-                for (int c = 0; c < C; c++) m[c] += a[d] * u[d * C + c];
+                axpy(m, a[d], u + d * C, C);
         }
         if (l > 0) { /* DeConv(R_l(t + 1)) into layer l - 1's gate input at step t */
             int hd = n->h[l - 1], wd = n->w[l - 1], Cd = n->C[l - 1], ldd = gate_in_channels(n, l - 1), pool = n->pool;
@@ -660,7 +691,7 @@ int lt_seq_layer(lt_seq *q, int t, int l, const float *z) {
                     const float *wk = wt + (long)((y % pool) * pool + x % pool) * C * Cd;
                     for (int o = 0; o < Cd; o++) dst[o] = bias[o];
                     for (int c = 0; c < C; c++)
-                        for (int o = 0; o < Cd; o++) dst[o] += src[c] * wk[c * Cd + o];
+                        axpy(dst, src[c], wk + c * Cd, Cd);
                 }
         }
     }
@@ -809,10 +840,8 @@ static void gate_input_back(lt_seq *q, int t, int l, int b, const float *dg, int
                 float acc = 0.0f, v = up[q_at + c];
                 const float *wk = wt + tap + (long)c * C;
                 float *gk = gw + tap + (long)c * C;
-                for (int o = 0; o < C; o++) {
-                    acc += dd[o] * wk[o];
-                    gk[o] += v * dd[o];
-                }
+                for (int o = 0; o < C; o++) acc += dd[o] * wk[o];
+                axpy(gk, v, dd, C);
                 dup[q_at + c] += acc;
             }
         }
@@ -856,7 +885,8 @@ int lt_seq_back_layer(lt_seq *q, int t, int l) {
             for (int d = 0; d < N; d++) {
                 const float *m = dm + (long)p * C, *u = du + (long)p * nc + d * C;
                 float *g = gu + (long)p * nc + d * C;
-                for (int c = 0; c < C; c++) g[c] = u[c] + a[d] * m[c];
+                memcpy(g, u, sizeof(float) * C);
+                axpy(g, a[d], m, C);
             }
         if (q->learn_tau) { /* d/d(1 / tau) of Eq 9's lerp(s) */
             for (long e = 0; e < flat; e++) {
