@@ -24,15 +24,19 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bench.model import synthetic_sequences
 from model import PRESETS, build_model, carry_state
+from model.native import load_library, native_off
 from model.interface import detached
 from train.config import TrainConfig
 from train.allocator import keep_freed_memory
 from train.threads import resolve_threads
 from train.trainer import adam
 
-ROOFLINE_MODELS = ("mtafa", "mtafa_stepwise", "mtafa_noaction", "prednet", "convlstm_action", "lstm_action", "lstm")
-"""mtafa_stepwise: MT-AFA-PredNet through `forward_stepwise` (autograd over every step), today's form before
-model/fused.py, measured beside it."""
+ROOFLINE_MODELS = ("mtafa", "mtafa_fused", "mtafa_stepwise", "mtafa_noaction", "prednet", "convlstm_action",
+                   "lstm_action", "lstm")
+"""mtafa: MT-AFA-PredNet as the trainer runs it (model/native.c where it compiled); mtafa_fused: its torch form
+(model/fused.py), what runs without a C compiler; mtafa_stepwise: `forward_stepwise` (autograd over every
+step), the form before model/fused.py."""
+_FORMS = {"mtafa_stepwise": "mtafa", "mtafa_fused": "mtafa"}
 GOAL_FRACTION = 0.45
 
 
@@ -50,6 +54,13 @@ def _reference_flops_per_s(blocks: int) -> float:
     return best
 
 
+def _without_native(model: torch.nn.Module):
+    def forward(*args):
+        with native_off():
+            return model(*args)
+    return forward
+
+
 @dataclass
 class _Trainee:
     """One model trained as the trainer does, on synthetic line sequences of the camera's shape."""
@@ -60,8 +71,10 @@ class _Trainee:
 
     def __post_init__(self) -> None:
         torch.manual_seed(0)
-        self.model = build_model("mtafa" if self.name == "mtafa_stepwise" else self.name, PRESETS["table1"])
+        self.model = build_model(_FORMS.get(self.name, self.name), PRESETS["table1"])
         self.forward = self.model.forward_stepwise if self.name == "mtafa_stepwise" else self.model
+        if self.name == "mtafa_fused":
+            self.forward = _without_native(self.model)
         self.params = [p for p in self.model.parameters() if p.requires_grad]
         self.optimizer = adam(self.params, 1e-3)
         # Several chunks' worth of frames, walked in order with the state carried, as --sampling streams does.
@@ -140,12 +153,15 @@ def print_roofline(rows: list[dict], batch: int, window: int) -> None:
               f"{r['frames_per_s']:,.0f} | {r['gflop_per_s']:.1f} | {r['reference_gflop_per_s']:.1f} | "
               f"{r['fraction']:.2f} |")
     by_name = {(r["model"], r["threads"]): r for r in rows}
-    fused, stepwise = by_name.get(("mtafa", 1)), by_name.get(("mtafa_stepwise", 1))
-    if fused:
-        verdict = "met" if fused["fraction"] >= GOAL_FRACTION else "missed"
-        print(f"\nmtafa at one thread: {fused['fraction']:.2f} of the reference (goal >= {GOAL_FRACTION}: {verdict})"
-              + (f", {fused['frames_per_s'] / stepwise['frames_per_s']:.2f}x the stepwise form's frames/s"
-                 if stepwise else ""))
+    mtafa = by_name.get(("mtafa", 1))
+    if mtafa:
+        form = "model/native.c" if load_library()[0] is not None else "model/fused.py: no C compiler"
+        verdict = "met" if mtafa["fraction"] >= GOAL_FRACTION else "missed"
+        others = [f"{mtafa['frames_per_s'] / by_name[name, 1]['frames_per_s']:.2f}x {label}'s frames/s"
+                  for name, label in (("mtafa_fused", "the torch form"), ("mtafa_stepwise", "the stepwise form"))
+                  if (name, 1) in by_name]
+        print(f"\nmtafa ({form}) at one thread: {mtafa['fraction']:.2f} of the reference (goal >= "
+              f"{GOAL_FRACTION}: {verdict})" + "".join(f", {o}" for o in others))
 
 
 def main_roofline(models: list[str], batch: int | None, window: int | None, blocks: int, seconds: float) -> int:

@@ -378,7 +378,7 @@ typedef struct {
     const float *frames;    /* (B, T, A0, H, W) */
     const float *attention; /* (B, T, L, N) */
     float *G[LT_MAXL];      /* (T B, h, w, Cin): [E_l(t) | R_l(t) | DeConv(R_{l+1}(t + 1))] */
-    float *SIG[LT_MAXL];    /* ((T - 1) B, 4, h, w, N C): sigmoid of i, f, o and of 2 g, block by block */
+    float *SIG[LT_MAXL];    /* ((T - 1) B, h, w, 4 N C): sigmoid of i, f, o and of 2 g */
     float *CT[LT_MAXL];     /* ((T - 1) B, h, w, N C): tanh of S_{t+1}'s cells */
     float *CELL[LT_MAXL], *UNIT[LT_MAXL]; /* (T B, h, w, N C): S_t's */
     float *MIX[LT_MAXL];    /* (T B, h, w, C) */
@@ -403,7 +403,7 @@ typedef struct {
 typedef struct {
     float *padE[LT_MAXL], *padM[LT_MAXL], *padG[LT_MAXL];            /* inputs of the convolutions done here */
     float *padDlogit, *padDupp[LT_MAXL], *padDpre[LT_MAXL], *padDz[LT_MAXL]; /* their output gradients */
-    float *out, *out2, *dlogit, *dupp, *dpre, *dz, *grad_in, *gu, *dzb, *act; /* per-sample temporaries */
+    float *out, *out2, *dlogit, *dupp, *dpre, *dz, *grad_in, *gu; /* per-sample temporaries */
 } seq_scratch_t;
 
 static long pad_size(const lt_net *n, int l, int channels) { return padded_pixels(n, l) * channels; }
@@ -437,8 +437,6 @@ static long seq_layout(const lt_seq *q, seq_scratch_t *s) {
     TAKE(s->dz, most);
     TAKE(s->grad_in, most);
     TAKE(s->gu, most);
-    TAKE(s->dzb, most);
-    TAKE(s->act, most);
     return at;
 }
 #undef TAKE
@@ -501,45 +499,57 @@ static inline float relu(float x) { return x > 0.0f ? x : 0.0f; }
 
 static long rows(const lt_seq *q, int t, int b) { return (long)t * q->B + b; }
 
-/* Eq 9 over one sample's n = h w N C values, the gates block-major (i, f, o, sigmoid(2 g), n each). */
-static inline __attribute__((always_inline)) void seq_lstm(const float *restrict sig, long n, float it,
+/* Eq 9 over one sample's hw pixels of nc = N C values, the activated gates pixel by pixel (i, f, o, sigmoid(2 g),
+ * nc each: 4 nc floats a pixel, as the gate convolution's output). */
+static inline __attribute__((always_inline)) void seq_lstm(const float *restrict sig, int hw, int nc, float it,
                                                            const float *restrict c_old, const float *restrict u_old,
                                                            float *restrict c_new, float *restrict u_new,
                                                            float *restrict ct, const int leak_cell, const int exact) {
-    const float *restrict i_g = sig, *restrict f_g = sig + n, *restrict o_g = sig + 2 * n, *restrict s_g = sig + 3 * n;
-    for (long e = 0; e < n; e++) {
-        float cell = f_g[e] * c_old[e] + i_g[e] * (2.0f * s_g[e] - 1.0f);
-        if (leak_cell) cell = c_old[e] + it * (cell - c_old[e]);
-        float tanh_cell = 2.0f * sigmoid(2.0f * cell) - 1.0f, output = o_g[e] * tanh_cell;
-        c_new[e] = cell;
-        ct[e] = tanh_cell;
-        u_new[e] = exact ? output : u_old[e] + it * (output - u_old[e]);
+    for (int p = 0; p < hw; p++) {
+        const float *restrict i_g = sig + (long)p * 4 * nc, *restrict f_g = i_g + nc, *restrict o_g = i_g + 2 * nc;
+        const float *restrict s_g = i_g + 3 * nc;
+        long at = (long)p * nc;
+        for (int e = 0; e < nc; e++) {
+            float co = c_old[at + e];
+            float cell = f_g[e] * co + i_g[e] * (2.0f * s_g[e] - 1.0f);
+            if (leak_cell) cell = co + it * (cell - co);
+            float tanh_cell = 2.0f * sigmoid(2.0f * cell) - 1.0f, output = o_g[e] * tanh_cell;
+            c_new[at + e] = cell;
+            ct[at + e] = tanh_cell;
+            u_new[at + e] = exact ? output : u_old[at + e] + it * (output - u_old[at + e]);
+        }
     }
 }
 
 /* Undo seq_lstm: from the units' and cells' gradients of S_{t+1} (gu with Eq 10's share already in), the gates'
- * pre-activation gradients block-major into dz (g's for the module's weights, not doubled) and S_t's. */
-static inline __attribute__((always_inline)) void seq_lstm_back(const float *restrict sig, long n, float it,
+ * pre-activation gradients into dz (ldz floats a pixel; g's for the module's weights, not doubled) and S_t's. */
+static inline __attribute__((always_inline)) void seq_lstm_back(const float *restrict sig, int hw, int nc, float it,
                                                                 const float *restrict c_old, const float *restrict ct,
                                                                 const float *restrict gu, const float *restrict dc,
-                                                                float *restrict dz, float *restrict du_prev,
+                                                                float *restrict dz, int ldz, float *restrict du_prev,
                                                                 float *restrict dc_prev, const int leak_cell,
                                                                 const int exact) {
-    const float *restrict i_g = sig, *restrict f_g = sig + n, *restrict o_g = sig + 2 * n, *restrict s_g = sig + 3 * n;
-    for (long e = 0; e < n; e++) {
-        float gout = exact ? gu[e] : gu[e] * it;
-        du_prev[e] = exact ? 0.0f : gu[e] * (1.0f - it);
-        float i = i_g[e], f = f_g[e], o = o_g[e], cand = 2.0f * s_g[e] - 1.0f, t = ct[e];
-        dz[2 * n + e] = gout * t * o * (1.0f - o);
-        float gc = dc[e] + gout * o * (1.0f - t * t), leaked = 0.0f;
-        if (leak_cell) {
-            leaked = gc * (1.0f - it);
-            gc = gc * it;
+    for (int p = 0; p < hw; p++) {
+        const float *restrict i_g = sig + (long)p * 4 * nc, *restrict f_g = i_g + nc, *restrict o_g = i_g + 2 * nc;
+        const float *restrict s_g = i_g + 3 * nc;
+        float *restrict z = dz + (long)p * ldz;
+        long at = (long)p * nc;
+        for (int e = 0; e < nc; e++) {
+            float g_u = gu[at + e];
+            float gout = exact ? g_u : g_u * it;
+            du_prev[at + e] = exact ? 0.0f : g_u * (1.0f - it);
+            float i = i_g[e], f = f_g[e], o = o_g[e], cand = 2.0f * s_g[e] - 1.0f, t = ct[at + e];
+            z[2 * nc + e] = gout * t * o * (1.0f - o);
+            float gc = dc[at + e] + gout * o * (1.0f - t * t), leaked = 0.0f;
+            if (leak_cell) {
+                leaked = gc * (1.0f - it);
+                gc = gc * it;
+            }
+            z[nc + e] = gc * c_old[at + e] * f * (1.0f - f);
+            z[e] = gc * cand * i * (1.0f - i);
+            z[3 * nc + e] = gc * i * (1.0f - cand * cand);
+            dc_prev[at + e] = leaked + gc * f;
         }
-        dz[n + e] = gc * c_old[e] * f * (1.0f - f);
-        dz[e] = gc * cand * i * (1.0f - i);
-        dz[3 * n + e] = gc * i * (1.0f - cand * cand);
-        dc_prev[e] = leaked + gc * f;
     }
 }
 
@@ -660,17 +670,18 @@ int lt_seq_layer(lt_seq *q, int t, int l, const float *z) {
         }
         float *sig = q->SIG[l] + rows(q, t, b) * hw * four;
         const long flat = (long)hw * nc;
-        float *act = s.act;
-        for (long i = 0; i < (long)hw * ldz; i++) act[i] = sigmoid(zb[i]);
-        for (int p = 0; p < hw; p++)
-            for (int blk = 0; blk < 4; blk++)
-                memcpy(sig + blk * flat + (long)p * nc, act + (long)p * ldz + blk * nc, sizeof(float) * nc);
+        if (ldz == four) {
+            for (long i = 0; i < (long)hw * four; i++) sig[i] = sigmoid(zb[i]);
+        } else {
+            for (int p = 0; p < hw; p++)
+                for (int j = 0; j < four; j++) sig[(long)p * four + j] = sigmoid(zb[(long)p * ldz + j]);
+        }
         const float *c_old = q->CELL[l] + rows(q, t, b) * flat, *u_old = q->UNIT[l] + rows(q, t, b) * flat;
         float *units = q->UNIT[l] + rows(q, t + 1, b) * flat, *cells = q->CELL[l] + rows(q, t + 1, b) * flat;
         float *ct = q->CT[l] + rows(q, t, b) * flat;
-        if (leak_cell) seq_lstm(sig, flat, it, c_old, u_old, cells, units, ct, 1, exact);
-        else if (exact) seq_lstm(sig, flat, it, c_old, u_old, cells, units, ct, 0, 1);
-        else seq_lstm(sig, flat, it, c_old, u_old, cells, units, ct, 0, 0);
+        if (leak_cell) seq_lstm(sig, hw, nc, it, c_old, u_old, cells, units, ct, 1, exact);
+        else if (exact) seq_lstm(sig, hw, nc, it, c_old, u_old, cells, units, ct, 0, 1);
+        else seq_lstm(sig, hw, nc, it, c_old, u_old, cells, units, ct, 0, 0);
         const float *a = q->attention + (((long)b * q->T + t) * n->L + l) * N;
         float *mixed = q->MIX[l] + rows(q, t + 1, b) * hw * C;
         for (int p = 0; p < hw; p++) {
@@ -880,7 +891,7 @@ int lt_seq_back_layer(lt_seq *q, int t, int l) {
         }
         const long flat = (long)hw * nc;
         const float *ct = q->CT[l] + rows(q, t, b) * flat;
-        float *gu = s.gu, *dzb = s.dzb;
+        float *gu = s.gu;
         for (int p = 0; p < hw; p++) /* Eq 10: unit d gets a_d of R_l's gradient */
             for (int d = 0; d < N; d++) {
                 const float *m = dm + (long)p * C, *u = du + (long)p * nc + d * C;
@@ -888,25 +899,20 @@ int lt_seq_back_layer(lt_seq *q, int t, int l) {
                 memcpy(g, u, sizeof(float) * C);
                 axpy(g, a[d], m, C);
             }
-        if (q->learn_tau) { /* d/d(1 / tau) of Eq 9's lerp(s) */
-            for (long e = 0; e < flat; e++) {
-                if (!exact) tau += (double)gu[e] * (sig[2 * flat + e] * ct[e] - unit_old[e]);
-                if (leak_cell) {
-                    float gout = gu[e] * it, o = sig[2 * flat + e];
-                    float gc = dc[e] + gout * o * (1.0f - ct[e] * ct[e]);
-                    tau += (double)gc * (sig[flat + e] * cell_old[e] + sig[e] * (2.0f * sig[3 * flat + e] - 1.0f) - cell_old[e]);
+        if (q->learn_tau) /* d/d(1 / tau) of Eq 9's lerp(s) */
+            for (int p = 0; p < hw; p++)
+                for (int j = 0; j < nc; j++) {
+                    long e = (long)p * nc + j;
+                    const float *g = sig + (long)p * four;
+                    if (!exact) tau += (double)gu[e] * (g[2 * nc + j] * ct[e] - unit_old[e]);
+                    if (leak_cell) {
+                        float gc = dc[e] + gu[e] * it * g[2 * nc + j] * (1.0f - ct[e] * ct[e]);
+                        tau += (double)gc * (g[nc + j] * cell_old[e] + g[j] * (2.0f * g[3 * nc + j] - 1.0f) - cell_old[e]);
+                    }
                 }
-            }
-        }
-        if (leak_cell) seq_lstm_back(sig, flat, it, cell_old, ct, gu, dc, dzb, du_prev, dc_prev, 1, exact);
-        else if (exact) seq_lstm_back(sig, flat, it, cell_old, ct, gu, dc, dzb, du_prev, dc_prev, 0, 1);
-        else seq_lstm_back(sig, flat, it, cell_old, ct, gu, dc, dzb, du_prev, dc_prev, 0, 0);
-        for (int p = 0; p < hw; p++) /* block-major -> the convolution's (h, w, 4 N C) */
-            for (int blk = 0; blk < 4; blk++) {
-                const float *src = dzb + blk * flat + (long)p * nc;
-                float *dst = dz + (long)p * ldz + blk * nc;
-                for (int j = 0; j < nc; j++) dst[j] = src[j];
-            }
+        if (leak_cell) seq_lstm_back(sig, hw, nc, it, cell_old, ct, gu, dc, dz, ldz, du_prev, dc_prev, 1, exact);
+        else if (exact) seq_lstm_back(sig, hw, nc, it, cell_old, ct, gu, dc, dz, ldz, du_prev, dc_prev, 0, 1);
+        else seq_lstm_back(sig, hw, nc, it, cell_old, ct, gu, dc, dz, ldz, du_prev, dc_prev, 0, 0);
         if (!q->lib[l]) { /* the gate convolution is done here: its weight and input gradients */
             int opad = round8(four), cpad = round8(ld);
             for (int p = 0; p < hw; p++)

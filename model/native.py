@@ -188,14 +188,19 @@ def use_native(enabled: bool) -> None:
 
 
 @contextlib.contextmanager
-def native_off():
-    """Training's torch path (model/fused.py) inside the block."""
+def forced(enabled: bool):
+    """Training's C path on (where it compiled) or off inside the block."""
     global _ENABLED
-    before, _ENABLED = _ENABLED, False
+    before, _ENABLED = _ENABLED, enabled
     try:
         yield
     finally:
         _ENABLED = before
+
+
+def native_off():
+    """Training's torch path (model/fused.py) inside the block."""
+    return forced(False)
 
 
 def sequence_available(g, frames: torch.Tensor) -> bool:
@@ -248,7 +253,7 @@ class _NativeRun:
         def ptr(tensor: torch.Tensor | None) -> int | None:
             if tensor is None:
                 return None
-            keep.append(tensor)
+            keep.append(tensor.detach())  # an alias: an output kept by its own graph node would be a cycle
             return tensor.data_ptr()
 
         zeros, empty = torch.zeros, torch.empty
@@ -284,7 +289,7 @@ class _NativeRun:
                 self.G.append(zeros(rows, h, w, cin))
                 self.DZ.append(empty(rows1, h, w, 4 * nc) if lib[l] else None)
                 q.G[l], q.DZ[l] = ptr(self.G[l]), ptr(self.DZ[l])
-                q.SIG[l], q.CT[l] = ptr(empty(rows1, 4, h, w, nc)), ptr(empty(rows1, h, w, nc))
+                q.SIG[l], q.CT[l] = ptr(empty(rows1, h, w, 4 * nc)), ptr(empty(rows1, h, w, nc))
                 q.CELL[l], q.UNIT[l] = ptr(empty(rows, h, w, nc)), ptr(empty(rows, h, w, nc))
                 q.MIX[l] = ptr(empty(rows, h, w, C))
                 if l > 0:

@@ -1,6 +1,6 @@
-"""model/fused.py's hand-written backward against autograd through `forward_stepwise` (today's form of the
-model, step after step): the same predictions, losses and gradients of every parameter, on every preset and
-option, and the same state to carry on."""
+"""The hand-written backwards against autograd through `forward_stepwise` (today's form of the model, step after
+step): model/fused.py's (torch) and model/native.c's (C, where a compiler is found), the same predictions,
+losses and gradients of every parameter, on every preset and option, and the same state to carry on."""
 
 import dataclasses
 import gc
@@ -11,6 +11,7 @@ import torch
 
 from model import PRESETS, ModelConfig, build_model
 from model.convs import KernelConv, UnrolledConv, make_conv, make_deconv
+from model import native
 from model.fused import _Forward
 from tests.model.helpers import random_sequences, randomised
 
@@ -36,6 +37,15 @@ CASES = {
 }
 
 
+@pytest.fixture(params=["native", "fused"])
+def form(request):
+    """`model.forward` with a graph through model/native.c, or through model/fused.py's torch form."""
+    if request.param == "native" and native.load_library()[0] is None:
+        pytest.skip(f"no C step here: {native.load_library()[1]}")
+    with native.forced(request.param == "native"):
+        yield request.param
+
+
 def _grads(loss: torch.Tensor, model: torch.nn.Module) -> dict[str, torch.Tensor]:
     names, params = zip(*model.named_parameters())
     grads = torch.autograd.grad(loss, params, allow_unused=True)
@@ -54,12 +64,14 @@ def _assert_same_grads(expected: dict, got: dict) -> None:
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_forward_and_gradients_equal_autograd(case):
+def test_forward_and_gradients_equal_autograd(case, form):
     name, config = CASES[case]
     model = randomised(build_model(name, config))
     frames, actions = random_sequences(3, 7, model.config, seed=1)
     reference = model.forward_stepwise(frames, actions)
     fused = model(frames, actions)
+    expected = "NativeSequenceFunctionBackward" if form == "native" else "SequenceFunctionBackward"
+    assert type(fused.predictions.grad_fn).__name__ == expected
     torch.testing.assert_close(fused.predictions, reference.predictions, rtol=0, atol=1e-5)
     torch.testing.assert_close(fused.layer_errors, reference.layer_errors, rtol=0, atol=1e-5)
     torch.testing.assert_close(fused.loss, reference.loss, rtol=1e-6, atol=0)
@@ -67,7 +79,7 @@ def test_forward_and_gradients_equal_autograd(case):
 
 
 @pytest.mark.parametrize("case", ["table1", "residual"])
-def test_gradients_through_the_final_state_and_a_carried_state(case):
+def test_gradients_through_the_final_state_and_a_carried_state(case, form):
     """Open-loop training steps on from the final state, and streams start from a carried one: gradients flow
     into and out of the sequence's state as through autograd's."""
     name, config = CASES[case]
@@ -84,7 +96,7 @@ def test_gradients_through_the_final_state_and_a_carried_state(case):
     _assert_same_grads(_grads(loss_of(model.forward_stepwise), model), _grads(loss_of(model.forward), model))
 
 
-def test_a_state_that_needs_gradients_gets_them():
+def test_a_state_that_needs_gradients_gets_them(form):
     model = randomised(build_model("mtafa", PRESETS["table1"]))
     frames, actions = random_sequences(2, 5, model.config, seed=3)
 
@@ -100,7 +112,7 @@ def test_a_state_that_needs_gradients_gets_them():
         torch.testing.assert_close(got, expected, rtol=1e-4, atol=1e-7)
 
 
-def test_no_grad_forward_equals_the_graph_forward_and_trace_equals_steps():
+def test_no_grad_forward_equals_the_graph_forward_and_trace_equals_steps(form):
     model = randomised(build_model("mtafa", PRESETS["figures"]))
     frames, actions = random_sequences(2, 6, model.config, seed=4)
     with torch.no_grad():
@@ -118,13 +130,14 @@ def test_no_grad_forward_equals_the_graph_forward_and_trace_equals_steps():
                 torch.testing.assert_close(targets[l][:, t], internals.targets[l], rtol=0, atol=1e-5)
 
 
-def test_a_sequence_frees_its_buffers_without_the_garbage_collector():
+def test_a_sequence_frees_its_buffers_without_the_garbage_collector(form):
     """An output held by its own graph node would be a reference cycle through C++: the buffers of every
     training step would stay (this leaked 17 GB in a run before it was fixed)."""
     model = build_model("mtafa", PRESETS["table1"])
     frames, actions = random_sequences(2, 5, model.config)
     created = []
-    original = _Forward.__init__
+    run_class = native._NativeRun if form == "native" else _Forward
+    original = run_class.__init__
 
     def spy(self, *args, **kwargs):
         original(self, *args, **kwargs)
@@ -132,7 +145,7 @@ def test_a_sequence_frees_its_buffers_without_the_garbage_collector():
 
     gc.disable()
     try:
-        _Forward.__init__ = spy
+        run_class.__init__ = spy
         out = model(frames, actions)
         out.loss.backward()
         del out
@@ -141,7 +154,7 @@ def test_a_sequence_frees_its_buffers_without_the_garbage_collector():
         del out
         assert created[1]() is None
     finally:
-        _Forward.__init__ = original
+        run_class.__init__ = original
         gc.enable()
 
 
