@@ -105,6 +105,10 @@ class TrainConfig:
     thread count."""
     device: str = "cpu"
     """cpu, or cuda (under torchrun, rank r uses GPU LOCAL_RANK; see train/distributed.py)."""
+    native: bool = True
+    """On the CPU, MT-AFA-PredNet's forward and backward in C (model/native.c, built once with the system's C
+    compiler; about 1.35x the frames/s at the default batch); --no-native, or no compiler, runs model/fused.py's
+    torch form. The same function to float rounding."""
     max_loss: float = 10.0
     """A loss above this (or NaN) stops the run: the error units lie in [0, 1], so it has exploded."""
     progress: bool = True

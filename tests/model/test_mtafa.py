@@ -227,7 +227,7 @@ def test_overfits_one_tiny_batch(head):
         out.loss.backward()
         optimizer.step()
         # The next-frame MSE: the upper layers' terms chase targets that keep changing (detach_targets).
-        losses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
+        losses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean().detach()))
     assert losses[-1] < 0.15 * losses[0]
 
 
