@@ -24,7 +24,7 @@ from torch.utils.flop_counter import FlopCounterMode
 
 from bench.model import synthetic_sequences
 from model import PRESETS, build_model, carry_state
-from model.native import load_library, native_off
+from model.native import load_library, native_training
 from model.interface import detached
 from train.config import TrainConfig
 from train.allocator import keep_freed_memory
@@ -56,7 +56,7 @@ def _reference_flops_per_s(blocks: int) -> float:
 
 def _without_native(model: torch.nn.Module):
     def forward(*args):
-        with native_off():
+        with native_training(False):
             return model(*args)
     return forward
 

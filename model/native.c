@@ -1,8 +1,8 @@
-/* MT-AFA-PredNet's online step (model/mtafa.py `step`, batch 1, no graph) written out in C: the same
- * equations as model/fused.py `step_once`, in a few dozen loops instead of ~90 torch operators, whose fixed
- * costs (2-5 us each on 8x12, 4x6 and 2x3 maps) are most of the traced step's time. live/native.py compiles
- * it with the system's C compiler, prepares the weights in the layouts below and checks it against the eager
- * step before the control loop uses it.
+/* MT-AFA-PredNet written out in C where torch's fixed cost per operator (2-5 us each on 8x12, 4x6 and 2x3 maps)
+ * outweighs the arithmetic: the online step (model/mtafa.py `step`, batch 1, no graph: the same equations as
+ * model/fused.py `step_once`, in a few dozen loops instead of ~90 torch operators; live/native.py prepares
+ * its weights and checks it against the eager step before the control loop uses it), and, below, training's
+ * sequence forward and backward. model/native.py compiles this file with the system's C compiler.
  *
  * Layout. The state arrives and leaves as the model's tensors (NCHW, batch 1, in `flatten_state`'s order:
  * unit outputs per layer, cells per layer, mixed per layer, the prediction). Inside, every map is HWC (the

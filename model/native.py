@@ -6,8 +6,8 @@ with the large gate convolutions still torch's).
 The C source is compiled at first use with the system's C compiler (`$CC`, else cc, gcc or clang) into a cache
 (`$LINETRACER_CACHE`, else ~/.cache/linetracer) keyed by the source, the compiler and the CPU, and loaded with
 ctypes. No compiler, or a compile that fails, makes `load_library` return None with the reason, and the
-callers keep their torch forms: the C is an accelerator, never a requirement. `LINETRACER_NATIVE=0` (or
-`use_native(False)`) turns training's C path off.
+callers keep their torch forms: the C is an accelerator, never a requirement. `LINETRACER_NATIVE=0`, or
+`native_training(False)` around a block, turns training's C path off.
 """
 
 from __future__ import annotations
@@ -181,15 +181,9 @@ def _round8(n: int) -> int:
 _ENABLED = os.environ.get("LINETRACER_NATIVE", "1") != "0"
 
 
-def use_native(enabled: bool) -> None:
-    """Turn training's C path on or off (the online step has its own switch, `linetracer-run --no-native`)."""
-    global _ENABLED
-    _ENABLED = enabled
-
-
 @contextlib.contextmanager
-def forced(enabled: bool):
-    """Training's C path on (where it compiled) or off inside the block."""
+def native_training(enabled: bool):
+    """Training's C path on (where it compiled) or off (model/fused.py's torch form) inside the block."""
     global _ENABLED
     before, _ENABLED = _ENABLED, enabled
     try:
@@ -198,14 +192,9 @@ def forced(enabled: bool):
         _ENABLED = before
 
 
-def native_off():
-    """Training's torch path (model/fused.py) inside the block."""
-    return forced(False)
-
-
 def sequence_available(g, frames: torch.Tensor) -> bool:
     """Whether `NativeSequenceFunction` runs this sequence: enabled, compiled, float32 on the CPU, at most
-    MAX_LAYERS layers, and gate blocks of whole vectors (4 N C_l a multiple of 8, as every preset has)."""
+    MAX_LAYERS layers and MAX_UNITS units."""
     if not _ENABLED or frames.dtype != torch.float32 or frames.device.type != "cpu" or g.num_layers > MAX_LAYERS:
         return False
     if g.num_units > MAX_UNITS or g.head not in ("direct", "residual"):

@@ -29,7 +29,7 @@ from collect import keys, open_dataset
 from collect.dataset import Dataset
 from model import PRESETS, ModelConfig, build_model, carry_state
 from model.interface import detached, flatten_state, unflatten_state
-from model.native import forced as native_training
+from model.native import native_training
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
 from train.distributed import World, barrier, close_world, device_for, init_world, mean_over_ranks, shard, wrap

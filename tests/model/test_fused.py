@@ -34,6 +34,11 @@ CASES = {
     "one_layer": ("mtafa", ModelConfig(target_channels=(1,), unit_channels=(4,), taus=(1.5,),
                                        layer_loss_weights=(1.0,))),
     "kernel5": ("mtafa", ModelConfig(kernel_size=5, padding=2, image_shape=(8, 12))),
+    # Channel counts that fill no vector (the C path pads them; the top layer's 100 gates in its own
+    # convolution), five units, pooling by 3.
+    "odd_sizes": ("mtafa", ModelConfig(image_shape=(9, 18), pool_size=3, num_units=5, target_channels=(1, 3, 3),
+                                       unit_channels=(5, 7, 5), taus=(1.0, 1.5, 2.0),
+                                       layer_loss_weights=(1.0, 0.1, 0.1))),
 }
 
 
@@ -42,7 +47,7 @@ def form(request):
     """`model.forward` with a graph through model/native.c, or through model/fused.py's torch form."""
     if request.param == "native" and native.load_library()[0] is None:
         pytest.skip(f"no C step here: {native.load_library()[1]}")
-    with native.forced(request.param == "native"):
+    with native.native_training(request.param == "native"):
         yield request.param
 
 
@@ -212,3 +217,12 @@ def test_trace_internals_equals_steps(case):
             for x, y in zip(getattr(a, key), getattr(b, key)):
                 assert x.shape == y.shape, key
                 torch.testing.assert_close(torch.from_numpy(x), torch.from_numpy(y), rtol=0, atol=1e-5, msg=key)
+
+
+def test_what_the_c_path_does_not_cover_takes_the_torch_form():
+    """float64 (and any device but the CPU) runs model/fused.py whatever the switch says."""
+    model = randomised(build_model("mtafa", PRESETS["table1"])).double()
+    frames, actions = random_sequences(2, 4, model.config, seed=5)
+    with native.native_training(True):
+        out = model(frames.double(), actions.double())
+    assert type(out.predictions.grad_fn).__name__ == "SequenceFunctionBackward"

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from collect import open_dataset
-from model import MODEL_NAMES
+from model import MODEL_NAMES, fused, native
 from train.checkpoint import CheckpointError, load_checkpoint
 from train.cli import main as train_main
 from train.config import TrainConfig
@@ -47,6 +47,28 @@ def test_training_is_deterministic_for_a_fixed_seed(tiny_dataset, tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     c = run(_cfg(tiny_dataset, tmp_path / "c", steps=30, eval_every=30, seed=1))
     assert c.train_loss != a.train_loss
+
+
+@pytest.mark.skipif(native.load_library()[0] is None, reason="no C compiler here: only the torch form runs")
+def test_no_native_trains_the_torch_form_to_the_same_losses(tiny_dataset, tmp_path, monkeypatch):
+    forms = []
+
+    def counted(function: type, name: str) -> None:
+        original = function.forward
+
+        def forward(ctx, *args):
+            forms.append(name)
+            return original(ctx, *args)
+
+        monkeypatch.setattr(function, "forward", staticmethod(forward))
+
+    counted(native.NativeSequenceFunction, "C")
+    counted(fused.SequenceFunction, "torch")
+    c = run(_cfg(tiny_dataset, tmp_path / "c", steps=12, eval_every=12))
+    t = run(_cfg(tiny_dataset, tmp_path / "t", steps=12, eval_every=12, native=False))
+    assert forms == ["C"] * 12 + ["torch"] * 12  # the default run, then the --no-native one
+    # The same function to float rounding: 12 steps of Adam keep the two runs within a hair of each other.
+    assert t.train_loss == pytest.approx(c.train_loss, rel=1e-4) and t.val_loss == pytest.approx(c.val_loss, rel=1e-4)
 
 
 class _Killed(Exception):
