@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 # A traced step must reproduce the eager one to this (max abs difference over outputs and state) on a few
 # random steps, or the eager step is used.
 TRACE_TOLERANCE = 1e-5
+# The C step computes the same function with its own rounding (its exp to 1e-7, other summation orders); a
+# trained model's recurrence amplifies that over the checked steps (up to 1.0e-5 on the 5 steps for one
+# checkpoint here), while a wrong kernel is off by 1e-2 and more.
+NATIVE_TOLERANCE = 1e-4
 TRACE_CHECK_STEPS = 5
 
 
@@ -105,7 +109,7 @@ class OnlineModel:
             return
         worst = max(self._disagreement(plain, 0, plain.unpack),
                     self._disagreement(with_attention, self.num_layers, with_attention.unpack))
-        if not worst <= TRACE_TOLERANCE:
+        if not worst <= NATIVE_TOLERANCE:
             log.warning("%s: the native step differs from eager by %.3g; tracing", self.label, worst)
             return
         self._plain, self._with_attention, self._native, self.form = plain, with_attention, plain, "native"

@@ -206,3 +206,15 @@ def test_a_corrupt_cached_library_is_refused_and_the_trace_runs(fresh_library):
     out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
                          env={**os.environ, "LINETRACER_CACHE": str(fresh_library)}).stdout.splitlines()
     assert out[0].startswith("True loading") and out[1] == "traced"
+
+
+@needs_compiler
+def test_a_c_step_that_disagrees_with_eager_is_refused(monkeypatch):
+    honest = NativeStep.__call__
+
+    def off_by_a_little(self, frame, action, *leaves):
+        out = honest(self, frame, action, *leaves)
+        return (out[0] + 1e-3, *out[1:])  # a wrong kernel is off by far more than its rounding
+
+    monkeypatch.setattr(NativeStep, "__call__", off_by_a_little)
+    assert OnlineModel(_perturbed("mtafa", PRESETS["table1"]), "mtafa").form == "traced"
