@@ -1,7 +1,7 @@
 """A predictor in the control loop: `OnlineModel` wraps `model.step` for numpy frames and commands (compiled
-where it can be: MT-AFA-PredNet's C step, live/native.py, else a TorchScript trace), `FrameScore` scores predictions as their frames arrive (with the scorer and the
-open-loop rollout of `linetracer-eval`, train/scoring.py), `LatencyHistogram` keeps per-step latencies in
-constant memory.
+where it can be: MT-AFA-PredNet's C step, live/native.py, else a TorchScript trace), `FrameScore` scores
+predictions as their frames arrive (with the scorer and the open-loop rollout of `linetracer-eval`,
+train/scoring.py), `LatencyHistogram` keeps per-step latencies in constant memory.
 
 Time alignment (`model.interface`): `step(i_k, u_k)` scores the stored prediction of frame k and returns
 the prediction of frame k + 1, so the prediction made at step k is scored at step k + 1 against i_{k+1},

@@ -139,9 +139,10 @@ class MTAFAPredNet(nn.Module):
         `state` (default: the zero state) continues an earlier chunk: the `SequenceOutput.state` of a chunk
         that ended at frames[:, 0] of this one (consecutive chunks share one frame, scored once).
 
-        Computed by model/fused.py, whose backward is written out; `forward_stepwise` is the same sequence
-        as `step` after `step`, left to autograd (the readable form, and the one for gradients w.r.t. the
-        frames)."""
+        Computed by model/fused.py, whose backward is written out, and with a graph on the CPU by its C twin,
+        model/native.py (where a C compiler is found; `native.native_training(False)` turns it off);
+        `forward_stepwise` is the same sequence as `step` after `step`, left to autograd (the readable form,
+        and the one for gradients w.r.t. the frames)."""
         cfg = self.config
         check_sequence(frames, actions, cfg.target_channels[0], cfg.image_shape, cfg.action_dim)
         if frames.requires_grad:

@@ -225,7 +225,8 @@ int lt_step(const lt_net *n, const float *frame, const float *action, const floa
         for (int d = 0; d < N; d++) {
             int j = l * N + d;
             float score = n->att_b[j];
-            for (int i = 0; i < n->action_dim; i++) score += n->att_w[j * n->action_dim + i] * (action[i] * n->action_scale);
+            for (int i = 0; i < n->action_dim; i++)
+                score += n->att_w[j * n->action_dim + i] * (action[i] * n->action_scale);
             a[d] = score;
             top = score > top ? score : top;
         }
@@ -246,7 +247,8 @@ int lt_step(const lt_net *n, const float *frame, const float *action, const floa
             }
         for (int c = 0; c < n->C[l]; c++)
             for (int y = 0; y < h; y++)
-                for (int x = 0; x < w; x++) interior(s.gate_in[l], w, k, ld, y, x)[2 * n->A[l] + c] = mixed[(c * h + y) * w + x];
+                for (int x = 0; x < w; x++)
+                    interior(s.gate_in[l], w, k, ld, y, x)[2 * n->A[l] + c] = mixed[(c * h + y) * w + x];
     }
 
     /* Bottom-up, Eq 6-8: E_0 from the frame and the stored prediction, then each layer's target and error. */
@@ -341,7 +343,8 @@ int lt_step(const lt_net *n, const float *frame, const float *action, const floa
     {
         int h = n->h[0], w = n->w[0], hw = h * w, C = n->C[0], a = n->A[0], opad = round8(a);
         for (int y = 0; y < h; y++)
-            for (int x = 0; x < w; x++) memcpy(interior(s.mixed_pad, w, k, C, y, x), s.mixed[0] + (y * w + x) * C, sizeof(float) * C);
+            for (int x = 0; x < w; x++)
+                memcpy(interior(s.mixed_pad, w, k, C, y, x), s.mixed[0] + (y * w + x) * C, sizeof(float) * C);
         conv(s.mixed_pad, C, C, h, w, k, n->pred_w[0], n->pred_b[0], opad, s.conv_out);
         for (int c = 0; c < a; c++)
             for (int p = 0; p < hw; p++) {
@@ -425,7 +428,8 @@ static long seq_layout(const lt_seq *q, seq_scratch_t *s) {
         TAKE(s->padDz[l], pad_size(n, l, 4 * nc));
         long sizes[6] = {hw * round8(4 * nc), hw * round8(gate_in_channels(n, l)), hw * round8(n->A[l]),
                          hw * round8(n->C[l]), hw * round8(2 * n->A[l]),
-                         l > 0 ? (long)n->h[l - 1] * n->w[l - 1] * round8(n->A[l] > 2 * n->A[l - 1] ? n->A[l] : 2 * n->A[l - 1]) : 0};
+                         l > 0 ? (long)n->h[l - 1] * n->w[l - 1] *
+                                     round8(n->A[l] > 2 * n->A[l - 1] ? n->A[l] : 2 * n->A[l - 1]) : 0};
         for (int i = 0; i < 6; i++) most = sizes[i] > most ? sizes[i] : most;
     }
     TAKE(s->padDlogit, pad_size(n, 0, n->A[0]));
@@ -766,7 +770,9 @@ int lt_seq_state_out(const lt_seq *q, int from_grads, float *const *out) {
         }
         int HW = n->h[0] * n->w[0], A0 = n->A[0];
         if (from_grads) to_nchw(out[3 * L] + (long)b * A0 * HW, q->dP[q->cur] + (long)b * HW * A0, A0, HW);
-        else memcpy(out[3 * L] + (long)b * A0 * HW, q->predictions + ((long)b * T + T - 1) * A0 * HW, sizeof(float) * A0 * HW);
+        else
+            memcpy(out[3 * L] + (long)b * A0 * HW, q->predictions + ((long)b * T + T - 1) * A0 * HW,
+                   sizeof(float) * A0 * HW);
     }
     return 0;
 }
@@ -813,7 +819,8 @@ int lt_seq_back_pixel(lt_seq *q, int t) {
                 float g = 0.0f;
                 if (c < A0) {
                     float v = logit[p * A0 + c], y = pred[c * HW + p];
-                    g = n->head == 1 ? dp[p * A0 + c] * y * (1.0f - y) : ((v >= 0.0f && v <= 1.0f) ? dp[p * A0 + c] : 0.0f);
+                    g = n->head == 1 ? dp[p * A0 + c] * y * (1.0f - y)
+                                     : ((v >= 0.0f && v <= 1.0f) ? dp[p * A0 + c] : 0.0f);
                 }
                 s.dlogit[(long)p * opad + c] = g;
             }
@@ -875,7 +882,8 @@ int lt_seq_back_layer(lt_seq *q, int t, int l) {
         const float *dm = q->dM[R][l] + (long)b * hw * C, *du = q->dU[R][l] + (long)b * hw * nc;
         const float *dc = q->dC[R][l] + (long)b * hw * nc;
         const float *sig = q->SIG[l] + rows(q, t, b) * hw * four;
-        const float *unit_new = q->UNIT[l] + rows(q, t + 1, b) * hw * nc, *unit_old = q->UNIT[l] + rows(q, t, b) * hw * nc;
+        const float *unit_new = q->UNIT[l] + rows(q, t + 1, b) * hw * nc;
+        const float *unit_old = q->UNIT[l] + rows(q, t, b) * hw * nc;
         const float *cell_old = q->CELL[l] + rows(q, t, b) * hw * nc;
         float *du_prev = q->dU[P][l] + (long)b * hw * nc, *dc_prev = q->dC[P][l] + (long)b * hw * nc;
         int ldz = q->lib[l] ? four : round8(four);
@@ -907,7 +915,8 @@ int lt_seq_back_layer(lt_seq *q, int t, int l) {
                     if (!exact) tau += (double)gu[e] * (g[2 * nc + j] * ct[e] - unit_old[e]);
                     if (leak_cell) {
                         float gc = dc[e] + gu[e] * it * g[2 * nc + j] * (1.0f - ct[e] * ct[e]);
-                        tau += (double)gc * (g[nc + j] * cell_old[e] + g[j] * (2.0f * g[3 * nc + j] - 1.0f) - cell_old[e]);
+                        float updated = g[nc + j] * cell_old[e] + g[j] * (2.0f * g[3 * nc + j] - 1.0f);
+                        tau += (double)gc * (updated - cell_old[e]);
                     }
                 }
         if (leak_cell) seq_lstm_back(sig, hw, nc, it, cell_old, ct, gu, dc, dz, ldz, du_prev, dc_prev, 1, exact);
@@ -983,7 +992,8 @@ int lt_seq_back_bottom_up(lt_seq *q, int t) {
                     float gu = 0.0f;
                     if (c < A) {
                         float pos = e[(long)p * ld + c], neg = e[(long)p * ld + A + c];
-                        float gt = (pos > 0.0f ? de[(long)p * 2 * A + c] : 0.0f) - (neg > 0.0f ? de[(long)p * 2 * A + A + c] : 0.0f);
+                        float gt = (pos > 0.0f ? de[(long)p * 2 * A + c] : 0.0f) -
+                                   (neg > 0.0f ? de[(long)p * 2 * A + A + c] : 0.0f);
                         gu = -gt;
                         if (q->grad_layer_errors) {
                             float d = neg - pos, term = (d > 0.0f ? 1.0f : (d < 0.0f ? -1.0f : 0.0f)) * gle;
@@ -1007,7 +1017,8 @@ int lt_seq_back_bottom_up(lt_seq *q, int t) {
             /* X_l = ReLU(MaxPool(Conv(E_{l-1}(t)))): into E_{l-1}(t)'s gradient and the target convolution's */
             int epad = round8(2 * Ab);
             pad_copy(s.padE[l - 1], hb, wb, k, 2 * Ab, q->G[l - 1] + rows(q, t, b) * hb * wb * ldb, ldb, 2 * Ab);
-            conv_weight_grad(s.padE[l - 1], 2 * Ab, 2 * Ab, hb, wb, k, s.dpre, apad, apad, q->g_target_w[l], q->g_target_b[l]);
+            conv_weight_grad(s.padE[l - 1], 2 * Ab, 2 * Ab, hb, wb, k, s.dpre, apad, apad, q->g_target_w[l],
+                             q->g_target_b[l]);
             pad_copy(s.padDpre[l], hb, wb, k, A, s.dpre, apad, A);
             conv(s.padDpre[l], A, A, hb, wb, k, q->target_wt[l], 0, epad, s.grad_in);
             float *deb = q->dE[l - 1] + (long)b * hb * wb * 2 * Ab;

@@ -317,7 +317,8 @@ class _NativeRun:
                     if lib[l]:
                         weight, bias, _ = self.gate_forward[l]
                         gate_input = self.G[l][t * B:(t + 1) * B].permute(0, 3, 1, 2)
-                        z = F.conv2d(gate_input, weight, bias, padding=pad).contiguous(memory_format=torch.channels_last)
+                        z = F.conv2d(gate_input, weight, bias, padding=pad)
+                        z = z.contiguous(memory_format=torch.channels_last)
                     library.lt_seq_layer(self.ref, t, l, None if z is None else z.data_ptr())
                 library.lt_seq_pixel(self.ref, t)
             final = [empty(B, *leaf.shape[1:]) for leaf in leaves]
