@@ -18,14 +18,15 @@ import math
 
 import torch
 
+from model.fused import candidate_scale  # the gate layout model/fused.py and the C code share
+from model.interface import LAST_FRAME_LOGIT
 from model.native import MAX_LAYERS, MAX_UNITS, Net, conv_weight, deconv_weight, load_library
+
 
 class NativeStep:
     """The C step of one MTAFAPredNet, called like live/online.py's traced `_StepModule`."""
 
     def __init__(self, model: torch.nn.Module, library: ctypes.CDLL, attention: bool) -> None:
-        from model.fused import _candidate_scale  # the gate layout model/fused.py and the C code share
-
         cfg = model.config
         L, N = cfg.num_layers, cfg.num_units
         self._library, self.attention = library, attention
@@ -39,10 +40,8 @@ class NativeStep:
             net.h[l], net.w[l] = cfg.layer_shape(l)
             net.exact[l] = int(geometry.exact_layers[l])
         net.action_scale = cfg.action_scale
-        from model.interface import LAST_FRAME_LOGIT
-
         net.last_logit = LAST_FRAME_LOGIT
-        self._keep = []  # the arrays the structure points into
+        self._keep = []  # the tensors the structure points into
 
         def pointer(tensor: torch.Tensor) -> int:
             tensor = tensor.detach().float().contiguous()
@@ -59,7 +58,7 @@ class NativeStep:
                 w, b = conv_weight(p.prediction_weights[l], p.prediction_biases[l])
                 net.pred_w[l], net.pred_b[l] = pointer(w), pointer(b)
                 weight = p.gate_weights[l]
-                w, b = conv_weight(weight, p.gate_biases[l], _candidate_scale(weight.shape[0], weight.float()))
+                w, b = conv_weight(weight, p.gate_biases[l], candidate_scale(weight.shape[0], weight.float()))
                 net.gate_w[l], net.gate_b[l] = pointer(w), pointer(b)
                 if l + 1 < L:  # (C_{l+1}, C_l, p, p) -> [py][px][cin][cout]
                     net.deconv_w[l] = pointer(deconv_weight(p.deconv_weights[l]))

@@ -84,7 +84,7 @@ class State(NamedTuple):
     prediction: torch.Tensor
 
 
-def _candidate_scale(channels: int, like: torch.Tensor) -> torch.Tensor:
+def candidate_scale(channels: int, like: torch.Tensor) -> torch.Tensor:
     """(4 N C,) 1 for the i, f, o blocks of the gates, 2 for the candidate block g."""
     kept = 3 * channels // 4
     return torch.cat([like.new_ones(kept), like.new_full((channels - kept,), 2.0)])  # out of place: a traced
@@ -136,7 +136,7 @@ class Convs:
         self.gate = []
         for l in range(L):
             weight, bias = p.gate_weights[l], p.gate_biases[l]
-            scale = _candidate_scale(weight.shape[0], weight)
+            scale = candidate_scale(weight.shape[0], weight)
             self.gate.append(make_conv(weight, bias, shapes[l], pad, forward_weight=weight * scale[:, None, None, None],
                                        forward_bias=bias * scale, backward=backward))
         self.deconv = [make_deconv(p.deconv_weights[l], p.deconv_biases[l], shapes[l + 1], g.pool, backward=backward)

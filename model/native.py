@@ -27,6 +27,9 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from model.fused import Parameters, State, candidate_scale
+from model.interface import LAST_FRAME_LOGIT
+
 log = logging.getLogger(__name__)
 
 SOURCE = Path(__file__).with_name("native.c")
@@ -221,7 +224,7 @@ class _NativeRun:
         net = q.net
         net.L, net.N, net.k, net.pool = L, N, p.gate_weights[0].shape[-1], g.pool
         net.head = {"direct": 0, "residual": 1}[g.head]
-        net.leak_cell, net.use_action, net.action_dim = int(g.leak_cell), 1, 1
+        net.leak_cell = int(g.leak_cell)  # (the attention arrives computed: use_action is the online step's)
         shapes = [tuple(image_shape)]
         for _ in range(1, L):
             shapes.append((shapes[-1][0] // g.pool, shapes[-1][1] // g.pool))
@@ -232,9 +235,6 @@ class _NativeRun:
             net.exact[l] = int(g.exact_layers[l])
             net.inv_tau[l] = inv_tau[l]
             q.lib[l] = int(lib[l])
-        from model.interface import LAST_FRAME_LOGIT
-        from model.fused import _candidate_scale
-
         net.last_logit = LAST_FRAME_LOGIT
         q.B, q.T, q.detach = B, T, int(g.detach_targets)
         keep = self.keep = []
@@ -246,7 +246,7 @@ class _NativeRun:
             return tensor.data_ptr()
 
         zeros, empty = torch.zeros, torch.empty
-        top, rows, rows1 = T - 1, T * B, max(T - 1, 1) * B
+        rows, rows1 = T * B, max(T - 1, 1) * B  # every step's rows; the top-down steps' (at least one row)
         self.gate_forward = [None] * L  # lib layers: (weight channels-last with g doubled, bias, flipped weight)
         self.G, self.DZ = [], []  # per layer the gate inputs and (lib layers) their output gradients
         with torch.no_grad():
@@ -255,7 +255,7 @@ class _NativeRun:
                 A, C, nc = g.target_channels[l], g.unit_channels[l], N * g.unit_channels[l]
                 cin = 2 * A + C * (2 if l + 1 < L else 1)
                 weight, bias = p.gate_weights[l], p.gate_biases[l]
-                scale = _candidate_scale(weight.shape[0], weight)
+                scale = candidate_scale(weight.shape[0], weight)
                 if lib[l]:
                     cl = torch.channels_last
                     self.gate_forward[l] = ((weight * scale[:, None, None, None]).contiguous(memory_format=cl),
@@ -419,8 +419,6 @@ class NativeSequenceFunction(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, g, lib: tuple[bool, ...], image_shape, frames, attention, inv_tau, *rest):
-        from model.fused import Parameters, State
-
         L = g.num_layers
         count = Parameters.count(L)
         params = Parameters.unflat(L, rest[:count])
