@@ -20,7 +20,7 @@ import torch
 
 from model.fused import candidate_scale  # the gate layout model/fused.py and the C code share
 from model.interface import LAST_FRAME_LOGIT
-from model.native import MAX_LAYERS, MAX_UNITS, Net, conv_weight, deconv_weight, load_library
+from model.native import MAX_LAYERS, Net, conv_weight, deconv_weight, load_library
 
 
 class NativeStep:
@@ -96,8 +96,8 @@ class NativeStep:
         parameter = next(model.parameters())
         if parameter.dtype != torch.float32 or parameter.device.type != "cpu":
             return None, "the native step is float32 on the CPU"
-        if cfg.num_layers > MAX_LAYERS or cfg.num_units > MAX_UNITS or cfg.head not in ("direct", "residual"):
-            return None, f"no native step for this configuration (L = {cfg.num_layers}, N = {cfg.num_units})"
+        if cfg.num_layers > MAX_LAYERS or cfg.head not in ("direct", "residual"):
+            return None, f"no native step for this configuration (L = {cfg.num_layers}, head {cfg.head})"
         library, why = load_library()
         if library is None:
             return None, why

@@ -35,7 +35,6 @@ log = logging.getLogger(__name__)
 SOURCE = Path(__file__).with_name("native.c")
 ABI = 3
 MAX_LAYERS = 8  # LT_MAXL in the C source
-MAX_UNITS = 64  # LT_MAXN
 _FLAGS = ("-O3", "-fno-trapping-math", "-fPIC", "-shared", "-std=gnu11")
 
 
@@ -197,10 +196,10 @@ def native_training(enabled: bool):
 
 def sequence_available(g, frames: torch.Tensor) -> bool:
     """Whether `NativeSequenceFunction` runs this sequence: enabled, compiled, float32 on the CPU, at most
-    MAX_LAYERS layers and MAX_UNITS units."""
+    MAX_LAYERS layers."""
     if not _ENABLED or frames.dtype != torch.float32 or frames.device.type != "cpu" or g.num_layers > MAX_LAYERS:
         return False
-    if g.num_units > MAX_UNITS or g.head not in ("direct", "residual"):
+    if g.head not in ("direct", "residual"):
         return False
     return load_library()[0] is not None
 
