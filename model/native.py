@@ -21,6 +21,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 from functools import lru_cache
 from pathlib import Path
 
@@ -209,6 +210,44 @@ def _pointers(tensors) -> ctypes.Array:
     return (ctypes.c_void_p * len(tensors))(*[None if t is None else t.data_ptr() for t in tensors])
 
 
+class _Pool:
+    """The internal buffers of runs whose backward is done, by shape and dtype, for the next run of this thread.
+    Fresh buffers of a training step (about 15 MB at batch 32 x 12) are fresh pages from the allocator each
+    step: 4,900 page faults a step, measured, that a reused buffer does not pay."""
+
+    KEEP = 4  # buffers of one shape kept (a run takes at most a few of each)
+
+    def __init__(self) -> None:
+        self.local = threading.local()
+
+    def _free(self) -> dict:
+        if not hasattr(self.local, "free"):
+            self.local.free = {}
+        return self.local.free
+
+    def take(self, taken: list, *shape: int, dtype: torch.dtype = torch.float32, zero: bool = False) -> torch.Tensor:
+        """A (shape, dtype) buffer, zeroed where asked; appended to `taken`, for `give` once it is unused."""
+        stack = self._free().get((shape, dtype))
+        if stack:
+            tensor = stack.pop()
+            if zero:
+                tensor.zero_()
+        else:
+            tensor = (torch.zeros if zero else torch.empty)(*shape, dtype=dtype)
+        taken.append(tensor)
+        return tensor
+
+    def give(self, tensors: list) -> None:
+        free = self._free()
+        for tensor in tensors:
+            stack = free.setdefault((tuple(tensor.shape), tensor.dtype), [])
+            if len(stack) < self.KEEP:
+                stack.append(tensor)
+
+
+_POOL = _Pool()
+
+
 class _NativeRun:
     """One sequence through model/native.c: the forward at construction (keeping what the backward reads), the
     backward in `backward`. Tensors the C writes or reads stay referenced here for as long as it may."""
@@ -244,7 +283,14 @@ class _NativeRun:
             keep.append(tensor.detach())  # an alias: an output kept by its own graph node would be a cycle
             return tensor.data_ptr()
 
-        zeros, empty = torch.zeros, torch.empty
+        self.pooled = []  # internal buffers, back to _POOL when the backward is done
+
+        def zeros(*shape: int) -> torch.Tensor:
+            return _POOL.take(self.pooled, *shape, zero=True)
+
+        def empty(*shape: int, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+            return _POOL.take(self.pooled, *shape, dtype=dtype)
+
         rows, rows1 = T * B, max(T - 1, 1) * B  # every step's rows; the top-down steps' (at least one row)
         self.gate_forward = [None] * L  # lib layers: (weight channels-last with g doubled, bias, flipped weight)
         self.G, self.DZ = [], []  # per layer the gate inputs and (lib layers) their output gradients
@@ -295,8 +341,8 @@ class _NativeRun:
             self.frames = frames.detach().float().contiguous()
             self.attention = attention.detach().float().contiguous()
             q.frames, q.attention = ptr(self.frames), ptr(self.attention)
-            self.predictions = empty(B, T, A0, H, W)
-            self.layer_errors, self.squared = empty(B, T, L), empty(B, T)
+            self.predictions = torch.empty(B, T, A0, H, W)  # outputs: never pooled
+            self.layer_errors, self.squared = torch.empty(B, T, L), torch.empty(B, T)
             q.predictions, q.layer_errors = ptr(self.predictions), ptr(self.layer_errors)
             q.squared = ptr(self.squared)
             q.scratch = None
@@ -320,7 +366,7 @@ class _NativeRun:
                         z = z.contiguous(memory_format=torch.channels_last)
                     library.lt_seq_layer(self.ref, t, l, None if z is None else z.data_ptr())
                 library.lt_seq_pixel(self.ref, t)
-            final = [empty(B, *leaf.shape[1:]) for leaf in leaves]
+            final = [torch.empty(B, *leaf.shape[1:]) for leaf in leaves]  # outputs
             library.lt_seq_state_out(self.ref, 0, _pointers(final))
         self.final = final
 
@@ -409,7 +455,9 @@ class _NativeRun:
             flat += [b for _, b in predictions] + [w for w, _ in gates] + [b for _, b in gates]
             flat += [w for w, _ in deconvs] + [b for _, b in deconvs]
             grad_inv_tau = torch.tensor([q.grad_tau[l] for l in range(L)]) if want_inv_tau else None
-        self.keep = []  # the buffers go with the run
+        self.keep = []  # the buffers go with the run; the internal ones to the next
+        _POOL.give(self.pooled)
+        self.pooled, self.G, self.DZ = [], [], []
         return grad_attention, grad_inv_tau, flat, state_grads
 
 

@@ -163,6 +163,35 @@ def test_a_sequence_frees_its_buffers_without_the_garbage_collector(form):
         gc.enable()
 
 
+@pytest.mark.parametrize("case", ["table1", "tau1"])
+def test_a_run_on_reused_buffers_equals_one_on_fresh_buffers(case):
+    """The C path's runs hand their internal buffers on to the next run (`native._POOL`): a run after another
+    one's, on other data, must give the same bits as a run on fresh buffers."""
+    if native.load_library()[0] is None:
+        pytest.skip(f"no C step here: {native.load_library()[1]}")
+    name, config = CASES[case]
+    model = randomised(build_model(name, config))
+    frames, actions = random_sequences(3, 7, model.config, seed=1)
+    other_frames, other_actions = random_sequences(3, 7, model.config, seed=2)
+
+    def run(f, a):
+        out = model(f, a)
+        return out.predictions.detach(), out.layer_errors.detach(), _grads(out.loss, model)
+
+    with native.native_training(True):
+        native._POOL.local.free = {}  # fresh buffers
+        fresh = run(frames, actions)
+        run(other_frames, other_actions)
+        given = {t.data_ptr() for stack in native._POOL.local.free.values() for t in stack}
+        reused = run(frames, actions)
+        now = {t.data_ptr() for stack in native._POOL.local.free.values() for t in stack}
+    assert given and now == given, "the third run took the second's buffers and gave them back"
+    torch.testing.assert_close(reused[0], fresh[0], rtol=0, atol=0)
+    torch.testing.assert_close(reused[1], fresh[1], rtol=0, atol=0)
+    for key, grad in fresh[2].items():
+        torch.testing.assert_close(reused[2][key], grad, rtol=0, atol=0, msg=key)
+
+
 @pytest.mark.parametrize("shape, channels, kernel", [((8, 12), (4, 1), 3), ((2, 3), (24, 96), 3), ((4, 6), (8, 8), 5)])
 def test_unrolled_convolution_is_the_convolution(shape, channels, kernel):
     """The two forms of model/convs.py compute the same map and the same gradients as torch's convolution (in
