@@ -132,6 +132,7 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
     everything, junction, changed = FrameErrors(), FrameErrors(), FrameErrors()
     per_variant: dict[str, FrameErrors] = {}
     rms = []
+    flipped_sq = still_sq = 0.0  # squared error on the pixels that changed from the last frame, and on the rest
     roll, roll_starts = np.zeros((len(ROLLOUT_FEEDS), horizon)), 0
     pixels = int(np.prod(dataset.data[keys.IMAGE].shape[1:]))
     t0 = time.perf_counter()
@@ -161,7 +162,11 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
             per_variant.setdefault(dataset.episode_variants[e], FrameErrors()).add(soft, truth)
             at_junction = ep[keys.LABEL_JUNCTION][1:] >= 0 if keys.LABEL_JUNCTION in ep else np.zeros(len(truth), bool)
             junction.add(soft, truth, at_junction)
-            moved = (ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]).any(axis=(1, 2))
+            flipped = ep[keys.IMAGE][1:] != ep[keys.IMAGE][:-1]
+            moved = flipped.any(axis=(1, 2))
+            squared = (soft - truth) ** 2
+            flipped_sq += float(squared[flipped].sum())
+            still_sq += float(squared[~flipped].sum())
             changed.add(soft, truth, moved)
             # Eq 11: RMS = (1/T) sqrt(sum_t sum_pixels (i - i_hat)^2), per episode.
             rms.append((np.sqrt(episode.soft_sq) / len(truth), np.sqrt(episode.binary_sq) / len(truth)))
@@ -182,6 +187,10 @@ def evaluate_model(model: torch.nn.Module, dataset: Dataset, episode_ids: list[i
         "rms_eq11_soft": float(rms_arr[:, 0].mean()), "rms_eq11_binary": float(rms_arr[:, 1].mean()),
         "junction_mse_soft": jmse[0], "junction_mse_binary": jmse[1],
         "changed_mse_soft": cmse[0], "changed_mse_binary": cmse[1],
+        # mse_soft split by pixel (each part over every scored pixel, so the two sum to mse_soft): the pixels
+        # that differ from the last frame (all of copy-last's error) and those that do not (a hedge's cost).
+        "pixel_split_soft": {"changed": flipped_sq / max(everything.pixels, 1),
+                             "unchanged": still_sq / max(everything.pixels, 1)},
         "per_variant_mse_soft": {k: v.mse()[0] for k, v in sorted(per_variant.items())},
         "rollout_mse_soft": (roll_soft / denom).tolist(), "rollout_mse_binary": (roll_binary / denom).tolist(),
         "activity": activity,
@@ -247,6 +256,15 @@ def markdown_table(report: dict) -> str:
             + " / ".join(f"{v:.4f}" for v in ks) + " |"
         )
     lines += activity_lines(report)
+    base = report["models"].get("copy_last", {}).get("mse_soft")
+    if base:
+        lines += ["", "Where the error lies: each model's MSE on the pixels that changed from the last frame and on "
+                  "those that did not, as fractions of copy-last's MSE (all of which is on changed pixels):", "",
+                  "| model | changed pixels | unchanged pixels |", "|---|---:|---:|"]
+        for label, m in report["models"].items():
+            split = m.get("pixel_split_soft")
+            if split and label != "copy_last":
+                lines.append(f"| {label} | {split['changed'] / base:.3f} | {split['unchanged'] / base:.3f} |")
     if report["goals"]:
         lines += ["", "| goal | ratio | target | met |", "|---|---:|---:|---|"]
         for g in report["goals"]:

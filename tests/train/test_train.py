@@ -152,7 +152,7 @@ def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
     assert json.loads(out.read_text())["dataset"]["fingerprint"] == open_dataset(tiny_dataset).fingerprint()
     table = out.with_suffix(".md").read_text()
     assert table.count("| mtafa | `") == 1  # one row in the metrics table
-    assert table.count("| mtafa | ") == 2 and "| prednet | " in table  # and one each in the layer activity table
+    assert table.count("| mtafa | ") == 3 and "| prednet | " in table  # and one each in the activity and split tables
     assert report["models"]["copy_last"]["activity"] is None
     assert len(report["models"]["mtafa"]["activity"]["temporal_std"]) == 3
     # copy-last's MSE is exactly the mean squared frame-to-frame change of the held-out episodes.
@@ -163,6 +163,12 @@ def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
         sq += ((frames[1:] - frames[:-1]) ** 2).sum()
         n += frames[1:].size
     assert report["models"]["copy_last"]["mse_soft"] == pytest.approx(sq / n)
+    # The pixel split: the two parts sum to the MSE; all of copy-last's error is on the pixels that changed.
+    assert report["models"]["copy_last"]["pixel_split_soft"] == {"changed": pytest.approx(sq / n), "unchanged": 0.0}
+    split = report["models"]["mtafa"]["pixel_split_soft"]
+    assert split["changed"] > 0 and split["unchanged"] > 0
+    assert split["changed"] + split["unchanged"] == pytest.approx(report["models"]["mtafa"]["mse_soft"])
+    assert "| mtafa | " + f"{split['changed'] / (sq / n):.3f} | {split['unchanged'] / (sq / n):.3f} |" in table
     # Rolling copy-last out feeds its own prediction back, which is the last frame it saw: every horizon h
     # of a rollout starting at k predicts frame k + h by frame k - 1, soft or binarised alike.
     horizon, every = 5, 20
