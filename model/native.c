@@ -51,58 +51,62 @@ static long padded_pixels(const lt_net *n, int l) {
 }
 
 /* out[p][o] = bias[o] + sum_{ky, kx, c} in[(y + ky) wp + x + kx][c] w[ky][kx][c][o] for the h x w pixels p of
- * a zero-bordered input with `ld` floats per pixel (the first `cin` read). Output channels in blocks of up
- * to NB vectors and pixels in pairs, the 2 NB sums held in registers: each weight vector loaded serves two
- * pixels. */
-#define CONV_BLOCK(NB)                                                                                          \
+ * a zero-bordered input with `ld` floats per pixel (the first `cin` read). Output channels in blocks of NB
+ * vectors, pixels in tiles of PX (in raster order across rows), the PX NB sums held in registers: each weight
+ * vector loaded serves PX pixels, and PX NB independent sums keep the FMA units busy (one vector of outputs
+ * and two pixels left them waiting on each sum's latency). The last pixels one by one. */
+#define CONV_BLOCK(NB, PX)                                                                                      \
     static void conv_block##NB(const float *in, int ld, int cin, int h, int w, int k, const float *wt,          \
                                const float *bias, int opad, int v0, float *out) {                               \
-        int wp = w + k - 1;                                                                                     \
-        for (int y = 0; y < h; y++) {                                                                           \
-            int x = 0;                                                                                          \
-            for (; x + 1 < w; x += 2) {                                                                         \
-                v8 a0[NB], a1[NB];                                                                              \
-                for (int b = 0; b < NB; b++) a0[b] = a1[b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};\
-                for (int ky = 0; ky < k; ky++)                                                                  \
-                    for (int kx = 0; kx < k; kx++) {                                                            \
-                        const float *p0 = in + ((long)(y + ky) * wp + x + kx) * ld, *p1 = p0 + ld;              \
-                        const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                       \
-                        for (int c = 0; c < cin; c++, wk += opad) {                                             \
-                            float u = p0[c], v = p1[c];                                                         \
-                            for (int b = 0; b < NB; b++) {                                                      \
-                                v8 wv = *(const v8u *)(wk + 8 * b);                                             \
-                                a0[b] += u * wv;                                                                \
-                                a1[b] += v * wv;                                                                \
-                            }                                                                                   \
-                        }                                                                                       \
-                    }                                                                                           \
-                float *o = out + ((long)y * w + x) * opad + 8 * v0;                                             \
-                for (int b = 0; b < NB; b++) {                                                                  \
-                    *(v8u *)(o + 8 * b) = a0[b];                                                                \
-                    *(v8u *)(o + opad + 8 * b) = a1[b];                                                         \
-                }                                                                                               \
+        const int wp = w + k - 1, hw = h * w;                                                                   \
+        int p = 0;                                                                                              \
+        for (; p + PX <= hw; p += PX) {                                                                         \
+            const float *base[PX];                                                                              \
+            v8 a[PX][NB];                                                                                       \
+            for (int i = 0; i < PX; i++) {                                                                      \
+                int y = (p + i) / w, x = (p + i) % w;                                                           \
+                base[i] = in + ((long)y * wp + x) * ld;                                                         \
+                for (int b = 0; b < NB; b++) a[i][b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};    \
             }                                                                                                   \
-            for (; x < w; x++) {                                                                                \
-                v8 acc[NB];                                                                                     \
-                for (int b = 0; b < NB; b++) acc[b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};     \
-                for (int ky = 0; ky < k; ky++)                                                                  \
-                    for (int kx = 0; kx < k; kx++) {                                                            \
-                        const float *px = in + ((long)(y + ky) * wp + x + kx) * ld;                             \
-                        const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                       \
-                        for (int c = 0; c < cin; c++, wk += opad) {                                             \
-                            float v = px[c];                                                                    \
-                            for (int b = 0; b < NB; b++) acc[b] += v * *(const v8u *)(wk + 8 * b);              \
+            for (int ky = 0; ky < k; ky++)                                                                      \
+                for (int kx = 0; kx < k; kx++) {                                                                \
+                    const long tap = ((long)ky * wp + kx) * ld;                                                 \
+                    const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                           \
+                    for (int c = 0; c < cin; c++, wk += opad) {                                                 \
+                        v8 wv[NB];                                                                              \
+                        for (int b = 0; b < NB; b++) wv[b] = *(const v8u *)(wk + 8 * b);                        \
+                        for (int i = 0; i < PX; i++) {                                                          \
+                            float u = base[i][tap + c];                                                         \
+                            for (int b = 0; b < NB; b++) a[i][b] += u * wv[b];                                  \
                         }                                                                                       \
                     }                                                                                           \
-                float *o = out + ((long)y * w + x) * opad + 8 * v0;                                             \
-                for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = acc[b];                                      \
+                }                                                                                               \
+            for (int i = 0; i < PX; i++) {                                                                      \
+                float *o = out + (long)(p + i) * opad + 8 * v0;                                                 \
+                for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = a[i][b];                                     \
             }                                                                                                   \
         }                                                                                                       \
+        for (; p < hw; p++) {                                                                                   \
+            int y = p / w, x = p % w;                                                                           \
+            v8 acc[NB];                                                                                         \
+            for (int b = 0; b < NB; b++) acc[b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};         \
+            for (int ky = 0; ky < k; ky++)                                                                      \
+                for (int kx = 0; kx < k; kx++) {                                                                \
+                    const float *px = in + ((long)(y + ky) * wp + x + kx) * ld;                                 \
+                    const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                           \
+                    for (int c = 0; c < cin; c++, wk += opad) {                                                 \
+                        float v = px[c];                                                                        \
+                        for (int b = 0; b < NB; b++) acc[b] += v * *(const v8u *)(wk + 8 * b);                  \
+                    }                                                                                           \
+                }                                                                                               \
+            float *o = out + (long)p * opad + 8 * v0;                                                           \
+            for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = acc[b];                                          \
+        }                                                                                                       \
     }
-CONV_BLOCK(1)
-CONV_BLOCK(2)
-CONV_BLOCK(3)
-CONV_BLOCK(4)
+CONV_BLOCK(1, 6)
+CONV_BLOCK(2, 4)
+CONV_BLOCK(3, 2)
+CONV_BLOCK(4, 2)
 
 static void conv(const float *in, int ld, int cin, int h, int w, int k, const float *wt, const float *bias,
                  int opad, float *out) {
