@@ -213,16 +213,18 @@ def _pointers(tensors) -> ctypes.Array:
 class _Pool:
     """The internal buffers of runs whose backward is done, by shape and dtype, for the next run of this thread.
     Fresh buffers of a training step (about 15 MB at batch 32 x 12) are fresh pages from the allocator each
-    step: 4,900 page faults a step, measured, that a reused buffer does not pay."""
+    step: 4,900 page faults a step, measured, that a reused buffer does not pay. At most KEEP buffers of a
+    shape and LIMIT bytes in all are kept; the rest go back to the allocator as before."""
 
-    KEEP = 4  # buffers of one shape kept (a run takes at most a few of each)
+    KEEP = 4  # buffers of one shape (a run takes at most a few of each)
+    LIMIT = 1 << 30  # bytes
 
     def __init__(self) -> None:
         self.local = threading.local()
 
     def _free(self) -> dict:
         if not hasattr(self.local, "free"):
-            self.local.free = {}
+            self.local.free, self.local.bytes = {}, 0
         return self.local.free
 
     def take(self, taken: list, *shape: int, dtype: torch.dtype = torch.float32, zero: bool = False) -> torch.Tensor:
@@ -230,6 +232,7 @@ class _Pool:
         stack = self._free().get((shape, dtype))
         if stack:
             tensor = stack.pop()
+            self.local.bytes -= tensor.nbytes
             if zero:
                 tensor.zero_()
         else:
@@ -241,8 +244,9 @@ class _Pool:
         free = self._free()
         for tensor in tensors:
             stack = free.setdefault((tuple(tensor.shape), tensor.dtype), [])
-            if len(stack) < self.KEEP:
+            if len(stack) < self.KEEP and self.local.bytes + tensor.nbytes <= self.LIMIT:
                 stack.append(tensor)
+                self.local.bytes += tensor.nbytes
 
 
 _POOL = _Pool()

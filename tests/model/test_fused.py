@@ -179,13 +179,23 @@ def test_a_run_on_reused_buffers_equals_one_on_fresh_buffers(case):
         return out.predictions.detach(), out.layer_errors.detach(), _grads(out.loss, model)
 
     with native.native_training(True):
-        native._POOL.local.free = {}  # fresh buffers
+        native._POOL.local.free, native._POOL.local.bytes = {}, 0  # fresh buffers
         fresh = run(frames, actions)
         run(other_frames, other_actions)
         given = {t.data_ptr() for stack in native._POOL.local.free.values() for t in stack}
         reused = run(frames, actions)
         now = {t.data_ptr() for stack in native._POOL.local.free.values() for t in stack}
     assert given and now == given, "the third run took the second's buffers and gave them back"
+    held = sum(t.nbytes for stack in native._POOL.local.free.values() for t in stack)
+    assert native._POOL.local.bytes == held <= native._POOL.LIMIT
+    limit, native._POOL.LIMIT = native._POOL.LIMIT, 0  # over the limit nothing is kept
+    try:
+        with native.native_training(True):
+            native._POOL.local.free, native._POOL.local.bytes = {}, 0
+            run(frames, actions)
+        assert not any(native._POOL.local.free.values()) and native._POOL.local.bytes == 0
+    finally:
+        native._POOL.LIMIT = limit
     torch.testing.assert_close(reused[0], fresh[0], rtol=0, atol=0)
     torch.testing.assert_close(reused[1], fresh[1], rtol=0, atol=0)
     for key, grad in fresh[2].items():
