@@ -132,22 +132,26 @@ def validation_set(dataset: Dataset, val_ids: np.ndarray, device: torch.device |
 
 
 @torch.no_grad()
-def validate(model: torch.nn.Module, episodes: ValidationSet) -> tuple[float, float, list[float]]:
-    """(mean loss, next-frame MSE on scored frames, per-layer mean error) over whole held-out episodes, each
-    from the zero state."""
+def validate(model: torch.nn.Module, episodes: ValidationSet) -> tuple[float, float, list[float], tuple[float, float]]:
+    """(mean loss, next-frame MSE on scored frames, per-layer mean error, the (lowest, highest) predicted pixel:
+    equal for a model that predicts one value everywhere) over whole held-out episodes, each from the zero
+    state."""
     if len(episodes) == 0:
-        return math.nan, math.nan, []
+        return math.nan, math.nan, [], (math.nan, math.nan)
     model.eval()
     losses, mses, layers, weights = [], [], [], []
+    low, high = math.inf, -math.inf
     for frames, actions in episodes.groups:
         out = model(frames, actions)
         losses.append(float(out.loss))
         mses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
         layers.append(out.layer_errors[:, 1:].mean((0, 1)).tolist())
         weights.append(frames.shape[0] * (frames.shape[1] - 1))
+        low, high = min(low, float(out.predictions[:, 1:].min())), max(high, float(out.predictions[:, 1:].max()))
     model.train()
     w = np.array(weights, dtype=np.float64) / sum(weights)
-    return float(np.dot(w, losses)), float(np.dot(w, mses)), np.average(np.array(layers), axis=0, weights=w).tolist()
+    return (float(np.dot(w, losses)), float(np.dot(w, mses)), np.average(np.array(layers), axis=0, weights=w).tolist(),
+            (low, high))
 
 
 def _payload(cfg, model, optimizer, rng, step, dataset, split, history, streams=None, carried=None) -> dict:
@@ -394,9 +398,15 @@ def _warm_start(model: torch.nn.Module, source: Path) -> None:
 
 def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logger) -> dict:
     """Validate on the held-out episodes, log it, and return the history entry."""
-    val_loss, val_mse, val_layers = validate(run.model, val_set)
+    val_loss, val_mse, val_layers, (low, high) = validate(run.model, val_set)
     entry = {"step": run.step, "train_loss": loss_value, "val_loss": val_loss, "val_frame_mse": val_mse,
-             "val_layer_errors": val_layers}
+             "val_layer_errors": val_layers, "val_prediction_range": [low, high]}
+    if low == high and run.step > 0 and run.world.is_main:
+        # The direct head clamps to [0, 1] with no gradient outside it: a model whose every logit left that range
+        # (wide, seed 2, lr 1.4e-2 did by step 1000, assets/model/RECIPE.md) predicts one value for good.
+        log.warning("step %d: every held-out prediction is %.3g: the pixel head is saturated and no gradient reaches "
+                    "it, so this run will not recover (another --seed, a lower --lr or --head residual)",
+                    run.step, low)
     if run.world.is_main and len(val_set) and has_layers(run.model):
         entry["val_activity"] = layer_activity(run.model, *val_set.groups[0])
         activity = entry["val_activity"]

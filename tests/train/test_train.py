@@ -244,3 +244,24 @@ def test_a_warm_start_copies_the_shared_weights_and_leaves_the_rest_fresh(tmp_pa
     assert learned.taus == fresh_taus
     with pytest.raises(CheckpointError, match="shares no parameter"):
         _warm_start(build_model("lstm", PRESETS["table1"]), tmp_path)
+
+
+def test_a_saturated_pixel_head_is_named_at_each_validation(tiny_dataset, tmp_path, caplog):
+    """The direct head clamps to [0, 1] with no gradient outside it: a run whose every logit left that range
+    predicts one value for good (assets/model/RECIPE.md, the wide preset's seed 2), and says so."""
+    run(_cfg(tiny_dataset, tmp_path / "a", steps=1))
+    ckpt = torch.load(tmp_path / "a" / "checkpoint.pt", weights_only=False)
+    ckpt["model_state"]["prediction_convs.0.bias"].fill_(-100.0)  # every logit far below the clamp
+    torch.save(ckpt, tmp_path / "dead.pt")
+    with caplog.at_level("WARNING", logger="train.trainer"):
+        run(_cfg(tiny_dataset, tmp_path / "b", steps=4, eval_every=2, init_from=str(tmp_path / "dead.pt")))
+    warnings = [r.getMessage() for r in caplog.records if "pixel head is saturated" in r.getMessage()]
+    assert len(warnings) == 2 and warnings[0].startswith("step 2: every held-out prediction is 0:")
+    history = json.loads((tmp_path / "b" / "metrics.json").read_text())["history"]
+    assert [h["val_prediction_range"] for h in history] == [[0.0, 0.0], [0.0, 0.0]]
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="train.trainer"):
+        run(_cfg(tiny_dataset, tmp_path / "c", steps=4, eval_every=2))  # a healthy run says nothing
+    assert not [r for r in caplog.records if "saturated" in r.getMessage()]
+    low, high = json.loads((tmp_path / "c" / "metrics.json").read_text())["history"][-1]["val_prediction_range"]
+    assert 0.0 <= low < high <= 1.0
