@@ -54,54 +54,41 @@ static long padded_pixels(const lt_net *n, int l) {
  * a zero-bordered input with `ld` floats per pixel (the first `cin` read). Output channels in blocks of NB
  * vectors, pixels in tiles of PX (in raster order across rows), the PX NB sums held in registers: each weight
  * vector loaded serves PX pixels, and PX NB independent sums keep the FMA units busy (one vector of outputs
- * and two pixels left them waiting on each sum's latency). The last pixels one by one. */
+ * and two pixels left them waiting on each sum's latency). CONV_TILE: the PX pixels from p. */
+#define CONV_TILE(NB, PX)                                                                                       \
+    do {                                                                                                        \
+        const float *base[PX];                                                                                  \
+        v8 a[PX][NB];                                                                                           \
+        for (int i = 0; i < PX; i++) {                                                                          \
+            int y = (p + i) / w, x = (p + i) % w;                                                               \
+            base[i] = in + ((long)y * wp + x) * ld;                                                             \
+            for (int b = 0; b < NB; b++) a[i][b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};        \
+        }                                                                                                       \
+        for (int ky = 0; ky < k; ky++)                                                                          \
+            for (int kx = 0; kx < k; kx++) {                                                                    \
+                const long tap = ((long)ky * wp + kx) * ld;                                                     \
+                const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                               \
+                for (int c = 0; c < cin; c++, wk += opad) {                                                     \
+                    v8 wv[NB];                                                                                  \
+                    for (int b = 0; b < NB; b++) wv[b] = *(const v8u *)(wk + 8 * b);                            \
+                    for (int i = 0; i < PX; i++) {                                                              \
+                        float u = base[i][tap + c];                                                             \
+                        for (int b = 0; b < NB; b++) a[i][b] += u * wv[b];                                      \
+                    }                                                                                           \
+                }                                                                                               \
+            }                                                                                                   \
+        for (int i = 0; i < PX; i++) {                                                                          \
+            float *o = out + (long)(p + i) * opad + 8 * v0;                                                     \
+            for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = a[i][b];                                         \
+        }                                                                                                       \
+    } while (0)
 #define CONV_BLOCK(NB, PX)                                                                                      \
     static void conv_block##NB(const float *in, int ld, int cin, int h, int w, int k, const float *wt,          \
                                const float *bias, int opad, int v0, float *out) {                               \
         const int wp = w + k - 1, hw = h * w;                                                                   \
         int p = 0;                                                                                              \
-        for (; p + PX <= hw; p += PX) {                                                                         \
-            const float *base[PX];                                                                              \
-            v8 a[PX][NB];                                                                                       \
-            for (int i = 0; i < PX; i++) {                                                                      \
-                int y = (p + i) / w, x = (p + i) % w;                                                           \
-                base[i] = in + ((long)y * wp + x) * ld;                                                         \
-                for (int b = 0; b < NB; b++) a[i][b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};    \
-            }                                                                                                   \
-            for (int ky = 0; ky < k; ky++)                                                                      \
-                for (int kx = 0; kx < k; kx++) {                                                                \
-                    const long tap = ((long)ky * wp + kx) * ld;                                                 \
-                    const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                           \
-                    for (int c = 0; c < cin; c++, wk += opad) {                                                 \
-                        v8 wv[NB];                                                                              \
-                        for (int b = 0; b < NB; b++) wv[b] = *(const v8u *)(wk + 8 * b);                        \
-                        for (int i = 0; i < PX; i++) {                                                          \
-                            float u = base[i][tap + c];                                                         \
-                            for (int b = 0; b < NB; b++) a[i][b] += u * wv[b];                                  \
-                        }                                                                                       \
-                    }                                                                                           \
-                }                                                                                               \
-            for (int i = 0; i < PX; i++) {                                                                      \
-                float *o = out + (long)(p + i) * opad + 8 * v0;                                                 \
-                for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = a[i][b];                                     \
-            }                                                                                                   \
-        }                                                                                                       \
-        for (; p < hw; p++) {                                                                                   \
-            int y = p / w, x = p % w;                                                                           \
-            v8 acc[NB];                                                                                         \
-            for (int b = 0; b < NB; b++) acc[b] = bias ? *(const v8u *)(bias + 8 * (v0 + b)) : (v8){0};         \
-            for (int ky = 0; ky < k; ky++)                                                                      \
-                for (int kx = 0; kx < k; kx++) {                                                                \
-                    const float *px = in + ((long)(y + ky) * wp + x + kx) * ld;                                 \
-                    const float *wk = wt + (long)(ky * k + kx) * cin * opad + 8 * v0;                           \
-                    for (int c = 0; c < cin; c++, wk += opad) {                                                 \
-                        float v = px[c];                                                                        \
-                        for (int b = 0; b < NB; b++) acc[b] += v * *(const v8u *)(wk + 8 * b);                  \
-                    }                                                                                           \
-                }                                                                                               \
-            float *o = out + (long)p * opad + 8 * v0;                                                           \
-            for (int b = 0; b < NB; b++) *(v8u *)(o + 8 * b) = acc[b];                                          \
-        }                                                                                                       \
+        for (; p + PX <= hw; p += PX) CONV_TILE(NB, PX);                                                        \
+        for (; p < hw; p++) CONV_TILE(NB, 1); /* the last pixels one by one */                                  \
     }
 CONV_BLOCK(1, 6)
 CONV_BLOCK(2, 4)
