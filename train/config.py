@@ -33,6 +33,9 @@ class TrainConfig:
     preset: str = "table1"
     """Model preset: table1 (tau 1.0/1.1/1.3, the paper's Table 1), figures (1.0/1.3/2.0), tau1 (all 1), wide
     (table1 with twice the channels), two_layer (section 4.2's 2-layer network, tau 1.0/1.3)."""
+    units: int = 0
+    """Override of the generative units per layer, N (Eq 4-5: the ConvLSTMs the action's attention mixes) for
+    mtafa and mtafa_noaction; 0: the preset's (3, Table 1)."""
     head: str = ""
     """Output head override: direct or residual (empty: the preset's, direct)."""
     pixel_loss: str = ""
@@ -135,6 +138,10 @@ class TrainConfig:
             raise ValueError(f"--sampling must be streams or windows, got {self.sampling!r}")
         if self.split not in ("episode", "variant"):
             raise ValueError(f"--split must be episode or variant, got {self.split!r}")
+        if not isinstance(self.units, int) or self.units < 0:
+            raise ValueError(f"--units must be an integer >= 0 (0: the preset's), got {self.units!r}")
+        if self.units and self.model not in ("mtafa", "mtafa_noaction"):
+            raise ValueError(f"--units sets the generative units of mtafa and mtafa_noaction, not of {self.model}")
         if self.head not in ("", "residual", "direct"):
             raise ValueError(f"--head must be direct or residual, got {self.head!r}")
         if self.device not in ("cpu", "cuda"):

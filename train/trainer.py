@@ -69,6 +69,8 @@ def model_config_for(cfg: TrainConfig, image_shape: tuple[int, int]) -> ModelCon
         raise ValueError(f"--preset must be one of {', '.join(PRESETS)}, got {cfg.preset!r}")
     base = PRESETS[cfg.preset]
     changes: dict = {"image_shape": tuple(image_shape)}
+    if cfg.units:
+        changes["num_units"] = cfg.units
     if cfg.head:
         changes["head"] = cfg.head
     if cfg.pixel_loss:

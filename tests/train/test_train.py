@@ -142,6 +142,19 @@ def test_bad_flags_are_one_line_errors(tiny_dataset, tmp_path, capsys):
     assert len(err) == 2 and all(line.startswith("linetracer-train: ") for line in err)
 
 
+def test_units_sets_the_generative_units_and_is_refused_where_there_are_none(tiny_dataset, tmp_path, capsys):
+    code = train_main(["--data", str(tiny_dataset), "--out", str(tmp_path / "u5"), "--steps", "2", "--units", "5",
+                       "--batch", "2", "--window", "5", "--eval-every", "2", "--rerun", "none", "--no-progress",
+                       "--threads", "1"])
+    assert code == 0
+    model, ckpt = load_model(tmp_path / "u5")
+    assert ckpt["model_config"]["num_units"] == 5 and model.attention.out_features == 3 * 5
+    assert train_main(["--data", str(tiny_dataset), "--out", str(tmp_path / "o"), "--units", "2",
+                       "--model", "lstm"]) == 2
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("linetracer-train: ")]
+    assert err == ["linetracer-train: error: --units sets the generative units of mtafa and mtafa_noaction, not of lstm"]
+
+
 def test_evaluation_scores_models_and_copy_last(tiny_dataset, tmp_path):
     run(_cfg(tiny_dataset, tmp_path / "m", steps=6))
     run(_cfg(tiny_dataset, tmp_path / "p", steps=6, model="prednet"))
