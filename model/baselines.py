@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head, sequence_loss,
-                             squared_pixel_error)
+from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, frame_term, pixel_head,
+                             sequence_loss, squared_pixel_error)
 
 
 class CopyLastState(NamedTuple):
@@ -55,7 +55,7 @@ def _pixel_output(config: ModelConfig, frames: torch.Tensor, predictions: torch.
     `config.pixel_loss`, as MTAFAPredNet's frame layer."""
     errors = error_units(frames.flatten(0, 1), predictions.flatten(0, 1))  # (B T, 2C, H, W)
     layer_errors = errors.mean((1, 2, 3)).view(*frames.shape[:2], 1)  # (B, T, 1)
-    squared = squared_pixel_error(errors).view(frames.shape[:2]) if config.pixel_loss == "squared" else None
+    squared = frame_term(config.pixel_loss, predictions, frames, squared_pixel_error(errors).view(frames.shape[:2]))
     return SequenceOutput(predictions, sequence_loss(layer_errors, layer_weights, squared), layer_errors)
 
 

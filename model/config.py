@@ -11,7 +11,7 @@ from typing import Any
 
 HEADS = ("residual", "direct")
 LEAKS = ("output", "cell")
-PIXEL_LOSSES = ("squared", "absolute")
+PIXEL_LOSSES = ("squared", "absolute", "cross_entropy")
 
 
 @dataclass(frozen=True)
@@ -61,7 +61,11 @@ class ModelConfig:
     or "absolute", PredNet's mean of E_1 (an L1 loss). Squared is the default: a pixel changes on about 1.5%
     of the steps, and for a binary pixel the L1-optimal prediction is its median, the last frame's value
     unless a change is more likely than not, so L1 training stays next to copy-last-frame; the squared
-    loss is minimised by the probability of a change (see RECIPE.md of the shipped model for the runs)."""
+    loss is minimised by the probability of a change (see RECIPE.md of the shipped model for the runs).
+    "cross_entropy": the mean binary cross-entropy of the frame's pixels (a departure from the paper, which
+    states no loss), minimised by the same probability; its gradient at the residual head's logit is
+    prediction - frame, where the squared loss's is that times twice p (1 - p), which vanishes as a wrong
+    pixel grows confident. It needs the residual head: the direct head's clamp outputs exact 0s and 1s."""
     layer_loss_weights: tuple[float, ...] = (1.0, 0.1, 0.1)
     """lambda_l of the PredNet loss: the weight of layer l's mean error units (0.1 above the frame, as the
     PredNet "L_all" model)."""
@@ -126,6 +130,8 @@ class ModelConfig:
         _require(isinstance(self.use_action, bool), "use_action", self.use_action, "must be a bool")
         _require(self.head in HEADS, "head", self.head, f"must be one of {HEADS}")
         _require(self.pixel_loss in PIXEL_LOSSES, "pixel_loss", self.pixel_loss, f"must be one of {PIXEL_LOSSES}")
+        _require(self.pixel_loss != "cross_entropy" or self.head == "residual", "pixel_loss", self.pixel_loss,
+                 "needs head='residual' (the direct head's clamp gives log(0))")
         _require(_is_int(self.lstm_hidden) and self.lstm_hidden >= 1, "lstm_hidden", self.lstm_hidden,
                  "must be >= 1")
         _require(isinstance(self.detach_targets, bool), "detach_targets", self.detach_targets, "must be a bool")

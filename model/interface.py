@@ -86,12 +86,30 @@ def squared_pixel_error(pixel_errors: torch.Tensor) -> torch.Tensor:
     return pixel_errors.square().mean((1, 2, 3)) * 2  # (B,)
 
 
+def pixel_cross_entropy(predictions: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+    """(B, T, C, H, W) predictions in [0, 1] and frames -> (B, T) mean binary cross-entropy of the pixels
+    (ModelConfig.pixel_loss = "cross_entropy"; torch bounds each log below by -100)."""
+    return F.binary_cross_entropy(predictions, frames, reduction="none").mean((2, 3, 4))
+
+
+def frame_term(pixel_loss: str, predictions: torch.Tensor, frames: torch.Tensor,
+               squared: torch.Tensor | None) -> torch.Tensor | None:
+    """The frame layer's per-frame loss term (B, T) that replaces its mean error units in `sequence_loss`:
+    the squared pixel error `squared` (B, T), the cross-entropy, or None (PredNet's mean error units)."""
+    if pixel_loss == "squared":
+        return squared
+    if pixel_loss == "cross_entropy":
+        return pixel_cross_entropy(predictions, frames)
+    return None
+
+
 def sequence_loss(layer_errors: torch.Tensor, layer_weights: torch.Tensor,
                   pixel_squared: torch.Tensor | None = None) -> torch.Tensor:
     """PredNet's loss: sum_t w_t sum_l lambda_l mean(E_l(t)), averaged over the batch. w_0 = 0 because the
     first prediction comes from the empty initial state; the other steps share equal weight, so the scale
-    does not depend on T. `pixel_squared` (B, T), with ModelConfig.pixel_loss = "squared", replaces the
-    frame layer's mean error units by the mean squared pixel error."""
+    does not depend on T. `pixel_squared` (B, T), the frame term of ModelConfig.pixel_loss ("squared": the mean
+    squared pixel error; "cross_entropy": `pixel_cross_entropy`; `frame_term`), replaces the frame layer's mean
+    error units."""
     terms = layer_errors[:, 1:]  # (B, T-1, L)
     if pixel_squared is not None:
         terms = torch.cat([pixel_squared[:, 1:, None], terms[..., 1:]], -1)  # (B, T-1, L)

@@ -52,7 +52,7 @@ from model.config import ModelConfig
 from model.convs import MAX_UNROLLED_ENTRIES
 from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
 from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
-                             sequence_loss, squared_pixel_error)
+                             frame_term, sequence_loss, squared_pixel_error)
 
 
 class PredNetState(NamedTuple):
@@ -169,7 +169,7 @@ class MTAFAPredNet(nn.Module):
                 self._geometry, frames, attention, inv_tau, params,
                 State(list(state.unit_outputs), list(state.cells), list(state.mixed), state.prediction))
             final = PredNetState(tuple(units), tuple(cells), tuple(mixed), prediction)
-        squared = squared if cfg.pixel_loss == "squared" else None
+        squared = frame_term(cfg.pixel_loss, predictions, frames, squared)
         return SequenceOutput(predictions=predictions, loss=sequence_loss(layer_errors, self.layer_weights, squared),
                               layer_errors=layer_errors, state=final)
 
@@ -200,8 +200,10 @@ class MTAFAPredNet(nn.Module):
             if t + 1 < steps:  # the update to T would predict a frame the sequence does not have
                 state = self._top_down(frame, errors, attention_t, state)
         layer_errors = torch.stack(layer_errors, 1)  # (B, T, L)
-        squared = torch.stack(pixel_squared, 1) if cfg.pixel_loss == "squared" else None  # (B, T)
-        return SequenceOutput(predictions=torch.stack(predictions, 1),  # (B, T, C, H, W)
+        predictions = torch.stack(predictions, 1)  # (B, T, C, H, W)
+        squared = frame_term(cfg.pixel_loss, predictions, frames,
+                             torch.stack(pixel_squared, 1) if pixel_squared else None)  # (B, T)
+        return SequenceOutput(predictions=predictions,
                               loss=sequence_loss(layer_errors, self.layer_weights, squared), layer_errors=layer_errors,
                               state=state)
 

@@ -39,8 +39,8 @@ class TrainConfig:
     head: str = ""
     """Output head override: direct or residual (empty: the preset's, direct)."""
     pixel_loss: str = ""
-    """Frame-layer loss override: squared (the next-frame MSE) or absolute (PredNet's L1); empty: the
-    preset's, squared."""
+    """Frame-layer loss override: squared (the next-frame MSE), absolute (PredNet's L1) or cross_entropy (the
+    pixels' binary cross-entropy; needs --head residual); empty: the preset's, squared."""
     upper_targets: str = ""
     """Override of how upper layers' loss terms treat their targets: detached (the default, see
     model/config.py detach_targets) or trained (PredNet's loss, whose gradient reaches the target
@@ -154,8 +154,8 @@ class TrainConfig:
             raise ValueError(f"--target-bias must be with or without, got {self.target_bias!r}")
         if self.upper_targets not in ("", "detached", "trained"):
             raise ValueError(f"--upper-targets must be detached or trained, got {self.upper_targets!r}")
-        if self.pixel_loss not in ("", "squared", "absolute"):
-            raise ValueError(f"--pixel-loss must be squared or absolute, got {self.pixel_loss!r}")
+        if self.pixel_loss not in ("", "squared", "absolute", "cross_entropy"):
+            raise ValueError(f"--pixel-loss must be squared, absolute or cross_entropy, got {self.pixel_loss!r}")
         if not (math.isfinite(self.onset_weight) and self.onset_weight >= 0):
             raise ValueError(f"--onset-weight must be a number >= 0, got {self.onset_weight}")
         if self.onset_weight and self.sampling != "streams":

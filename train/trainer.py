@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from tqdm import tqdm
 
 from collect import keys, open_dataset
@@ -286,13 +287,17 @@ def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: 
                     forced: int) -> torch.Tensor:
     """The chunk's loss with its frames from `forced` on predicted open loop: from the teacher-forced state
     (whose prediction is of frame forced - 1), the model is fed its own soft prediction of each frame with the
-    true action and scored on the true next frame by the squared pixel error (the frame layer's loss). The
+    true action and scored on the true next frame by the squared pixel error (the cross-entropy for a model
+    trained with it: the frame layer's loss). The
     mean is over every scored frame of the chunk, teacher-forced and open-loop alike."""
     state, fed = out.state, out.state.prediction  # (B, C, H, W) the prediction of frame forced - 1
+    config = getattr(model, "config", None)
+    entropy = config is not None and config.pixel_loss == "cross_entropy"
     squared = []
     for t in range(forced - 1, frames.shape[1] - 1):
         fed, state, _ = model.step(fed, actions[:, t], state)  # the prediction of frame t + 1
-        squared.append(((fed - frames[:, t + 1]) ** 2).mean())
+        squared.append(F.binary_cross_entropy(fed, frames[:, t + 1]) if entropy
+                       else ((fed - frames[:, t + 1]) ** 2).mean())
     scored = forced - 1
     return (out.loss * scored + torch.stack(squared).sum()) / (scored + len(squared))
 

@@ -47,6 +47,7 @@ def test_from_dict_rejects_unknown_fields():
     ({"padding": 0}, "padding"),
     ({"kernel_size": 4, "padding": 2}, "kernel_size"),
     ({"head": "sigmoid"}, "head"),
+    ({"pixel_loss": "cross_entropy"}, "pixel_loss"),  # with the direct head
     ({"action_scale": 0.0}, "action_scale"),
     ({"layer_loss_weights": (1.0, -0.1, 0.1)}, "layer_loss_weights"),
     ({"action_dim": 0}, "action_dim"),

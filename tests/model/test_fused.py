@@ -25,6 +25,7 @@ CASES = {
     "noaction": ("mtafa_noaction", PRESETS["table1"]),
     "residual": ("mtafa", dataclasses.replace(PRESETS["table1"], head="residual")),
     "absolute": ("mtafa", dataclasses.replace(PRESETS["table1"], pixel_loss="absolute")),
+    "cross_entropy": ("mtafa", dataclasses.replace(PRESETS["table1"], head="residual", pixel_loss="cross_entropy")),
     "paper_loss": ("mtafa", dataclasses.replace(PRESETS["table1"], detach_targets=False, target_bias=True,
                                                 unit_norm_targets=False)),
     "slow": ("mtafa", PRESETS["slow"]),

@@ -108,7 +108,7 @@ def test_action_k_acts_on_the_prediction_of_frame_k_plus_1(name, config):
 @pytest.mark.parametrize("pixel_loss", PIXEL_LOSSES)
 @pytest.mark.parametrize("name", MODEL_NAMES)
 def test_loss_is_the_weighted_mean_of_scored_errors(name, pixel_loss, config):
-    config = replace(config, pixel_loss=pixel_loss)
+    config = replace(config, pixel_loss=pixel_loss, head="residual" if pixel_loss == "cross_entropy" else config.head)
     frames, actions = random_sequences(2, 5, config, seed=4)
     output = randomised(build_model(name, config))(frames, actions)
     layers = output.layer_errors.shape[2]
@@ -116,6 +116,9 @@ def test_loss_is_the_weighted_mean_of_scored_errors(name, pixel_loss, config):
     terms = output.layer_errors.clone()  # (B, T, L)
     if pixel_loss == "squared":  # the frame layer's term is the next-frame MSE
         terms[..., 0] = (frames - output.predictions).square().mean((2, 3, 4))
+    if pixel_loss == "cross_entropy":  # the pixels' binary cross-entropy, written out
+        log_p, log_q = output.predictions.log().clamp(min=-100), (1 - output.predictions).log().clamp(min=-100)
+        terms[..., 0] = -(frames * log_p + (1 - frames) * log_q).mean((2, 3, 4))
     expected = (terms[:, 1:] * weights).sum(-1).mean()  # time weight 0 at t = 0
     torch.testing.assert_close(output.loss, expected)
     torch.testing.assert_close(output.frame_error, output.layer_errors[:, 1:, 0].mean())
