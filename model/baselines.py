@@ -17,8 +17,8 @@ import torch
 from torch import nn
 
 from model.config import ModelConfig
-from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, frame_term, pixel_head,
-                             sequence_loss, squared_pixel_error)
+from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, frame_term, init_pixel_head,
+                             pixel_head, sequence_loss, squared_pixel_error)
 
 
 class CopyLastState(NamedTuple):
@@ -101,10 +101,7 @@ class LSTMPredictor(nn.Module):
         self.lstm = nn.LSTM(inputs, config.lstm_hidden, batch_first=True)
         self.readout = nn.Linear(config.lstm_hidden, pixels)
         self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights[:1]), persistent=False)
-        if config.head == "residual":
-            # As in MTAFAPredNet: the untrained model is copy-last-frame.
-            nn.init.zeros_(self.readout.weight)
-            nn.init.zeros_(self.readout.bias)
+        init_pixel_head(config.head, self.readout)  # as MTAFAPredNet's
 
     @property
     def name(self) -> str:
@@ -165,9 +162,7 @@ class ConvLSTMPredictor(nn.Module):
         self.gates = nn.Conv2d(inputs + channels, 4 * channels, k, padding=config.padding)
         self.readout = nn.Conv2d(channels, config.target_channels[0], k, padding=config.padding)
         self.register_buffer("layer_weights", torch.tensor(config.layer_loss_weights[:1]), persistent=False)
-        if config.head == "residual":
-            nn.init.zeros_(self.readout.weight)
-            nn.init.zeros_(self.readout.bias)
+        init_pixel_head(config.head, self.readout)
 
     def init_state(self, batch: int, device: torch.device | None = None,
                    dtype: torch.dtype | None = None) -> ConvLSTMState:

@@ -13,6 +13,7 @@ from typing import Any, Callable
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 
 @dataclass(frozen=True)
@@ -64,6 +65,24 @@ def error_units(target: torch.Tensor, prediction: torch.Tensor) -> torch.Tensor:
 # The logit the residual head gives an unchanged pixel: the untrained model predicts the last frame with
 # probability 0.99, copy-last-frame up to that confidence.
 LAST_FRAME_LOGIT = math.log(0.99 / 0.01)
+
+
+# Where the direct head's bias starts: the middle of the clamp's range.
+DIRECT_HEAD_BIAS = 0.5
+
+
+def init_pixel_head(head: str, readout: nn.Module) -> None:
+    """Start the layer whose output `pixel_head` saturates. Residual: zero, so that the untrained model is
+    copy-last-frame, the bar to clear. Direct: PyTorch's weights and a bias of DIRECT_HEAD_BIAS, so that every
+    pixel starts inside the clamp, where it passes the gradient. With PyTorch's bias (uniform within
+    1/sqrt(fan-in)) 6 of 20 seeds of each of the table1 and wide presets predicted 0 at every pixel of 600
+    frames from the start, and a dead head gets no gradient to leave it: the wide preset's seed 2 predicted 0
+    for 8000 steps (assets/model/RECIPE.md, runs 34 and 44)."""
+    if head == "residual":
+        nn.init.zeros_(readout.weight)
+        nn.init.zeros_(readout.bias)
+    else:
+        nn.init.constant_(readout.bias, DIRECT_HEAD_BIAS)
 
 
 def pixel_head(head: str, output: torch.Tensor, last_frame: torch.Tensor) -> torch.Tensor:

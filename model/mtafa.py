@@ -51,7 +51,7 @@ from model import native
 from model.config import ModelConfig
 from model.convs import MAX_UNROLLED_ENTRIES
 from model.fused import Geometry, Parameters, SequenceFunction, State, Convs, run_sequence, step_once, trace_sequence
-from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, pixel_head,
+from model.interface import (SequenceOutput, StepInternals, check_sequence, error_units, init_pixel_head, pixel_head,
                              frame_term, sequence_loss, squared_pixel_error)
 
 
@@ -107,10 +107,7 @@ class MTAFAPredNet(nn.Module):
             start = torch.tensor([max(tau - 1.0, 1e-3) for tau in config.taus])
             self.tau_logits = nn.Parameter(torch.log(torch.expm1(start)))
         self._step_cache: tuple | None = None  # (parameter versions, the convolutions `step` runs)
-        if config.head == "residual":
-            # The change starts at zero, so the untrained model is copy-last-frame, the bar to clear.
-            nn.init.zeros_(self.prediction_convs[0].weight)
-            nn.init.zeros_(self.prediction_convs[0].bias)
+        init_pixel_head(config.head, self.prediction_convs[0])
 
     @property
     def name(self) -> str:

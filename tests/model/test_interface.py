@@ -198,3 +198,16 @@ def test_checkpoint_round_trip_reproduces_outputs(name, config):
         output = restored(frames, actions)
     assert torch.equal(output.predictions, expected.predictions)
     assert torch.equal(output.loss, expected.loss)
+
+
+@pytest.mark.parametrize("name", [n for n in MODEL_NAMES if n != "copy_last"])
+def test_an_untrained_direct_head_predicts_inside_its_clamp_for_every_seed(name):
+    """A direct head whose every pixel starts at or below 0 gets no gradient and never trains (the wide preset's
+    seed 2 with PyTorch's bias, RECIPE.md): the bias starts in the middle of the clamp's range."""
+    frames, actions = random_sequences(2, 6, ModelConfig(), seed=1)
+    for seed in range(10):
+        torch.manual_seed(seed)
+        model = build_model(name, ModelConfig())
+        with torch.no_grad():
+            predictions = model(frames, actions).predictions[:, 1:]
+        assert ((predictions > 0) & (predictions < 1)).float().mean() > 0.9, seed
