@@ -77,7 +77,7 @@ def init_pixel_head(head: str, readout: nn.Module) -> None:
     pixel starts inside the clamp, where it passes the gradient. With PyTorch's bias (uniform within
     1/sqrt(fan-in)) 6 of 20 seeds of each of the table1 and wide presets predicted 0 at every pixel of 600
     frames from the start, and a dead head gets no gradient to leave it: the wide preset's seed 2 predicted 0
-    for 8000 steps (assets/model/RECIPE.md, runs 34 and 44)."""
+    for 8000 steps (assets/model/RECIPE.md, runs 34 and 46)."""
     if head == "residual":
         nn.init.zeros_(readout.weight)
         nn.init.zeros_(readout.bias)

@@ -172,3 +172,20 @@ def test_onset_weight_refuses_a_store_without_marks_and_window_sampling(tiny_dat
         TrainConfig(data="d", out="o", onset_weight=10, sampling="windows")
     with pytest.raises(ValueError, match="onset-weight"):
         TrainConfig(data="d", out="o", onset_weight=-1.0)
+
+
+def test_open_loop_frames_are_scored_by_the_models_own_pixel_loss():
+    from train.trainer import _with_open_loop
+
+    torch.manual_seed(0)
+    model = build_model("mtafa", ModelConfig(head="residual", pixel_loss="cross_entropy"))
+    frames = (torch.rand(2, 8, 1, 8, 12) > 0.7).float()
+    actions = torch.rand(2, 8, 2) * 15
+    forced = 5
+    out = model(frames[:, :forced], actions[:, :forced])
+    state, fed, terms = out.state, out.state.prediction, []
+    for t in range(forced - 1, 7):  # the open-loop frames 5..7, each from the model's own prediction
+        fed, state, _ = model.step(fed, actions[:, t], state)
+        terms.append(torch.nn.functional.binary_cross_entropy(fed, frames[:, t + 1]))
+    expected = (out.loss * (forced - 1) + torch.stack(terms).sum()) / (forced - 1 + len(terms))
+    torch.testing.assert_close(_with_open_loop(model, out, frames, actions, forced), expected)
