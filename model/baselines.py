@@ -55,7 +55,8 @@ def _pixel_output(config: ModelConfig, frames: torch.Tensor, predictions: torch.
     `config.pixel_loss`, as MTAFAPredNet's frame layer."""
     errors = error_units(frames.flatten(0, 1), predictions.flatten(0, 1))  # (B T, 2C, H, W)
     layer_errors = errors.mean((1, 2, 3)).view(*frames.shape[:2], 1)  # (B, T, 1)
-    squared = frame_term(config.pixel_loss, predictions, frames, squared_pixel_error(errors).view(frames.shape[:2]))
+    squared = squared_pixel_error(errors).view(frames.shape[:2]) if config.pixel_loss == "squared" else None
+    squared = frame_term(config.pixel_loss, predictions, frames, squared)
     return SequenceOutput(predictions, sequence_loss(layer_errors, layer_weights, squared), layer_errors)
 
 

@@ -111,6 +111,14 @@ def pixel_cross_entropy(predictions: torch.Tensor, frames: torch.Tensor) -> torc
     return F.binary_cross_entropy(predictions, frames, reduction="none").mean((2, 3, 4))
 
 
+def pixel_score(pixel_loss: str, predictions: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+    """The mean over every pixel of `predictions` against `frames` (any equal shapes): the cross-entropy for
+    ModelConfig.pixel_loss = "cross_entropy", else the squared error (train/trainer.py's open-loop frames)."""
+    if pixel_loss == "cross_entropy":
+        return F.binary_cross_entropy(predictions, frames)
+    return (predictions - frames).square().mean()
+
+
 def frame_term(pixel_loss: str, predictions: torch.Tensor, frames: torch.Tensor,
                squared: torch.Tensor | None) -> torch.Tensor | None:
     """The frame layer's per-frame loss term (B, T) that replaces its mean error units in `sequence_loss`:

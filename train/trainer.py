@@ -23,13 +23,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from tqdm import tqdm
 
 from collect import keys, open_dataset
 from collect.dataset import Dataset
 from model import PRESETS, ModelConfig, build_model, carry_state
-from model.interface import detached, flatten_state, unflatten_state
+from model.interface import detached, flatten_state, pixel_score, unflatten_state
 from model.native import native_training
 from train.checkpoint import CHECKPOINT_NAME, CheckpointError, load_checkpoint, save_checkpoint
 from train.config import TrainConfig
@@ -146,11 +145,12 @@ def validate(model: torch.nn.Module, episodes: ValidationSet) -> tuple[float, fl
     low, high = math.inf, -math.inf
     for frames, actions in episodes.groups:
         out = model(frames, actions)
+        scored = out.predictions[:, 1:]
         losses.append(float(out.loss))
-        mses.append(float(((out.predictions[:, 1:] - frames[:, 1:]) ** 2).mean()))
+        mses.append(float(((scored - frames[:, 1:]) ** 2).mean()))
         layers.append(out.layer_errors[:, 1:].mean((0, 1)).tolist())
         weights.append(frames.shape[0] * (frames.shape[1] - 1))
-        low, high = min(low, float(out.predictions[:, 1:].min())), max(high, float(out.predictions[:, 1:].max()))
+        low, high = min(low, float(scored.min())), max(high, float(scored.max()))
     model.train()
     w = np.array(weights, dtype=np.float64) / sum(weights)
     return (float(np.dot(w, losses)), float(np.dot(w, mses)), np.average(np.array(layers), axis=0, weights=w).tolist(),
@@ -287,19 +287,16 @@ def _with_open_loop(model: torch.nn.Module, out, frames: torch.Tensor, actions: 
                     forced: int) -> torch.Tensor:
     """The chunk's loss with its frames from `forced` on predicted open loop: from the teacher-forced state
     (whose prediction is of frame forced - 1), the model is fed its own soft prediction of each frame with the
-    true action and scored on the true next frame by the squared pixel error (the cross-entropy for a model
-    trained with it: the frame layer's loss). The
-    mean is over every scored frame of the chunk, teacher-forced and open-loop alike."""
+    true action and scored on the true next frame by model/interface.py `pixel_score` (the squared pixel error,
+    or the cross-entropy for a model trained with it). The mean is over every scored frame of the chunk,
+    teacher-forced and open-loop alike."""
     state, fed = out.state, out.state.prediction  # (B, C, H, W) the prediction of frame forced - 1
-    config = getattr(model, "config", None)
-    entropy = config is not None and config.pixel_loss == "cross_entropy"
-    squared = []
+    scores = []
     for t in range(forced - 1, frames.shape[1] - 1):
         fed, state, _ = model.step(fed, actions[:, t], state)  # the prediction of frame t + 1
-        squared.append(F.binary_cross_entropy(fed, frames[:, t + 1]) if entropy
-                       else ((fed - frames[:, t + 1]) ** 2).mean())
+        scores.append(pixel_score(model.config.pixel_loss, fed, frames[:, t + 1]))
     scored = forced - 1
-    return (out.loss * scored + torch.stack(squared).sum()) / (scored + len(squared))
+    return (out.loss * scored + torch.stack(scores).sum()) / (scored + len(scores))
 
 
 def adam(params: list, lr: float) -> torch.optim.Adam:
@@ -410,9 +407,10 @@ def _validation_entry(run: _Run, loss_value: float, val_set: ValidationSet, logg
              "val_layer_errors": val_layers, "val_prediction_range": [low, high]}
     if low == high and run.step > 0 and run.world.is_main:
         # The direct head clamps to [0, 1] with no gradient outside it: a model whose every logit left that range
-        # (wide, seed 2, lr 1.4e-2 did by step 1000, assets/model/RECIPE.md) predicts one value for good.
+        # predicts one value for good (with PyTorch's bias start, 6 of 20 seeds did from their first step;
+        # model/interface.py init_pixel_head, assets/model/RECIPE.md runs 34 and 46).
         log.warning("step %d: every held-out prediction is %.3g: the pixel head is saturated and no gradient reaches "
-                    "it, so this run will not recover (another --seed, a lower --lr or --head residual)",
+                    "it, so this run will not recover (another --seed or --head residual)",
                     run.step, low)
     if run.world.is_main and len(val_set) and has_layers(run.model):
         entry["val_activity"] = layer_activity(run.model, *val_set.groups[0])
